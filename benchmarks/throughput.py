@@ -1,0 +1,115 @@
+"""Throughput of the trainer beside the ceiling of the environment itself.
+
+    python benchmarks/throughput.py --env ant --num-envs 256 1024 --train-steps 3000000 --out bench.json
+
+(a) env-only ceiling: the training rollout (same glue, auto-reset included) with random actions,
+    no learning, timed after a warm-up call on the same state type;
+(b) steady training env steps/s after compile, (c) compile time, (d) end-to-end time with
+    evaluations, (e) peak device memory: from a real `hcrl.main` run at the paper config.
+"""
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import envs  # noqa: E402
+import hcrl  # noqa: E402
+
+
+def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, repeats=10):
+    env = envs.make_env(env_name, backend=backend)
+
+    @jax.jit
+    def rollout(es, key):
+        def one(carry, _):
+            es, key = carry
+            key, k_a, k_r = jax.random.split(key, 3)
+            a = jax.random.uniform(k_a, (num_envs, env.action_size), minval=-1, maxval=1)
+            es, _ = hcrl.env_step(env, episode_length, es, a, k_r)
+            return (es, key), None
+        return jax.lax.scan(one, (es, key), None, unroll_length)[0]
+
+    t0 = time.time()
+    es = hcrl.env_reset(env, jax.random.PRNGKey(0), num_envs)
+    es, key = jax.block_until_ready(rollout(es, jax.random.PRNGKey(1)))  # warm-up: compile once
+    compile_s = time.time() - t0
+    es, key = jax.block_until_ready(rollout(es, key))  # the state type we time is now step's
+    times = []
+    for _ in range(repeats):
+        t0 = time.time()
+        es, key = jax.block_until_ready(rollout(es, key))
+        times.append(time.time() - t0)
+    med = float(np.median(times))
+    return {"env": env_name, "backend": backend, "num_envs": num_envs, "compile_s": compile_s,
+            "median_s_per_unroll": med, "env_steps_per_s": num_envs * unroll_length / med,
+            "spread": [float(min(times)), float(max(times))]}
+
+
+def peak_memory_gb():
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use", float("nan")) / 2**30
+
+
+def train(env_name, algo, num_envs, total_env_steps, num_evals, num_seeds, extra):
+    args = hcrl.Args(env=env_name, algo=algo, num_envs=num_envs, total_env_steps=total_env_steps,
+                     num_evals=num_evals, num_seeds=num_seeds, logdir="/tmp/bench_runs")
+    args = dataclasses.replace(args, **extra)
+    s = hcrl.main(args)
+    return {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds,
+            "env_steps": s["env_steps"], "steady_sps": s["steady_sps"], "compile_s": s["compile_s"],
+            "prefill_s": s["prefill_s"], "wall_s": s["wall_s"], "end_to_end_sps": s["end_to_end_sps"],
+            "final_success": s["final"]["success_rate"], "peak_mem_gb": peak_memory_gb(),
+            "evals": s["evals"], "config": {k: s["config"][k] for k in ("energy", "batch_size", "unroll_length",
+                                                                         "episode_length", "max_replay_size")}}
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--env", default="ant")
+    p.add_argument("--backend", default="mjx")
+    p.add_argument("--num-envs", type=int, nargs="+", default=[256])
+    p.add_argument("--algos", nargs="+", default=["hcrl"])
+    p.add_argument("--train-steps", type=int, default=0, help="0: env-only ceiling")
+    p.add_argument("--num-evals", type=int, default=10)
+    p.add_argument("--num-seeds", type=int, default=1)
+    p.add_argument("--set", nargs="*", default=[], help="extra Args fields, name=value (python literal)")
+    p.add_argument("--out", default="bench.json")
+    a = p.parse_args()
+    extra = {}
+    for kv in a.set:
+        k, v = kv.split("=", 1)
+        try:
+            extra[k] = json.loads(v)
+        except json.JSONDecodeError:
+            extra[k] = v
+    result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
+              "versions": hcrl.versions(), "ceiling": [], "train": []}
+    for n in a.num_envs:
+        result["ceiling"].append(env_ceiling(a.env, a.backend, n))
+        print(json.dumps(result["ceiling"][-1]), flush=True)
+    if a.train_steps:
+        for algo in a.algos:
+            for n in a.num_envs:
+                result["train"].append(train(a.env, algo, n, a.train_steps, a.num_evals, a.num_seeds, extra))
+                r = result["train"][-1]
+                print(json.dumps({k: v for k, v in r.items() if k != "evals"}), flush=True)
+    with open(a.out, "w") as f:
+        json.dump(result, f, indent=1)
+    print(f"\n{'what':<28}{'num_envs':>9}{'env steps/s':>14}{'compile s':>11}{'wall s':>9}{'success':>9}")
+    for c in result["ceiling"]:
+        print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{c['env_steps_per_s']:>14,.0f}{c['compile_s']:>11.1f}")
+    for r in result["train"]:
+        print(f"{r['algo'] + ' x' + str(r['num_seeds']) + ' ' + r['env']:<28}{r['num_envs']:>9}{r['steady_sps']:>14,.0f}"
+              f"{r['compile_s']:>11.1f}{r['wall_s']:>9.0f}{r['final_success']['mean']:>9.3f}  mem {r['peak_mem_gb']:.2f} GB")
+
+
+if __name__ == "__main__":
+    main()

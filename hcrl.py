@@ -1,0 +1,859 @@
+"""Hierarchical Contrastive RL (HCRL), one file.
+
+HCRL learns a goal-conditioned critic in two contrastive stages: stage 1 contrasts a state-action
+representation psi1(s, a) with future states psi2(s'), stage 2 maps that representation through
+phi1 and contrasts it with goals phi2(g); the actor climbs f(phi1(psi1(s, a)), phi2(g)).
+Paper: "Hierarchical Contrastive Reinforcement Learning: learn representations more suitable for
+RL environments" (2025). Environments: JaxGCRL (Bortkiewicz et al., ICLR 2025), see envs.py.
+
+    python hcrl.py --env ant --energy norm
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Dict, Literal, NamedTuple, Optional
+
+import flax
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import tyro
+
+import envs as envs_lib
+
+
+# =========================================================================================
+# ARGS
+# =========================================================================================
+@dataclass
+class Args:
+    exp_name: str = "hcrl"
+    """name of this experiment (part of the run name)"""
+    seed: int = 1
+    """seed of the experiment; with --num-seeds N, seeds seed .. seed+N-1"""
+    track: bool = False
+    """log to Weights & Biases (imported only when asked)"""
+    wandb_project_name: str = "hcrl"
+    """the wandb project name"""
+    wandb_entity: Optional[str] = None
+    """the wandb entity (team)"""
+    save_model: bool = False
+    """save the parameters to `{logdir}/{run_name}/model.msgpack` after every evaluation"""
+    load_model: Optional[str] = None
+    """path of a saved model.msgpack to start from (or to evaluate, with --eval-only)"""
+    eval_only: bool = False
+    """evaluate the --load-model parameters and exit without training"""
+    logdir: str = "runs"
+    """where run folders (CSV, TensorBoard, JSON summary, checkpoints) go"""
+
+    # Environment
+    env: str = "ant"
+    """task name (see envs.py: REGISTRY)"""
+    backend: Literal["mjx", "spring", "positional", "generalized"] = "mjx"
+    """physics pipeline"""
+    num_envs: int = 256
+    """parallel training environments"""
+    episode_length: Optional[int] = None
+    """steps per episode; default: the task's own (1000 for every JaxGCRL task, Table 1)"""
+    num_eval_envs: int = 256
+    """evaluation episodes per evaluation (one per env)"""
+
+    # Algorithm
+    algo: Literal["hcrl", "crl"] = "hcrl"
+    """hcrl (two stages, Eqs. 8-9) or crl (one stage, Eqs. 6-7)"""
+    energy: Literal["norm", "l2", "dot", "cos", "auto"] = "auto"
+    """energy f(x, y); auto = the paper's per-family choice (App. D.1: ant norm, pusher l2, arm dot)"""
+    contrastive_loss: Literal["infonce", "infonce_bwd", "infonce_sym", "sigmoid"] = "infonce"
+    """contrastive loss over the logits matrix (Eq. 8/9 use infonce)"""
+    ablation: Literal["none", "state_goal", "stop_grad"] = "none"
+    """Sec. 5.4: state_goal (aba-1) stage 2 uses psi2(s); stop_grad (aba-2) no stage-2 gradient into psi1"""
+    goal_sampling: Literal["future", "fixed"] = "future"
+    """future: hindsight goals from the same trajectory; fixed: Sec. 4.2 commanded-goal variant"""
+    intermediate_dim: int = 128
+    """dimension of psi1/psi2 (the stage-1 space); the paper's Fig. 5 sweeps it"""
+    repr_dim: int = 64
+    """dimension of phi1/phi2 (the goal space); with --algo crl, of psi and phi"""
+    hidden_dim: int = 256
+    """width of every MLP"""
+    n_hidden: int = 2
+    """hidden layers of every MLP"""
+    layer_norm: bool = False
+    """LayerNorm after each hidden layer of the encoders (not the actor)"""
+    logsumexp_penalty: float = 0.1
+    """c in c * mean_i (logsumexp_j L_ij)^2, added to every contrastive loss"""
+    total_env_steps: int = 10_000_000
+    """at least this many env steps are taken (prefill included); the exact count is reported"""
+    num_evals: int = 20
+    """evaluations (and training epochs) over the run"""
+    batch_size: int = 256
+    """minibatch size; also the number of in-batch negatives"""
+    unroll_length: int = 62
+    """env steps per env between update phases"""
+    discounting: float = 0.99
+    """gamma of the future-offset distribution P(k) ~ gamma^k"""
+    max_replay_size: int = 10_000
+    """replay capacity in steps per env (a ring per env)"""
+    min_replay_size: int = 1_000
+    """steps per env collected before training"""
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    num_seeds: int = 1
+    """independent seeds trained at once with vmap; results per seed and as mean/std"""
+
+
+def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
+    """Check flag combinations right after parsing; every message names the flag."""
+    ep_len = args.episode_length or env.episode_length
+    args = dataclasses.replace(args, episode_length=ep_len)
+    errors = []
+    positive = ["num_envs", "num_eval_envs", "batch_size", "unroll_length", "num_evals", "num_seeds",
+                "total_env_steps", "intermediate_dim", "repr_dim", "hidden_dim", "max_replay_size"]
+    for name in positive:
+        if getattr(args, name) <= 0:
+            errors.append(f"--{name.replace('_', '-')} {getattr(args, name)} must be positive")
+    if ep_len < 2:
+        errors.append(f"--episode-length {ep_len} must be at least 2 (a state needs a future)")
+    elif (args.num_envs * (ep_len - 1)) % args.batch_size:
+        errors.append(f"--batch-size {args.batch_size} must divide num_envs * (episode_length - 1)"
+                      f" = {args.num_envs} * {ep_len - 1}")
+    if args.min_replay_size < 2:
+        errors.append(f"--min-replay-size {args.min_replay_size} must be at least 2")
+    if args.max_replay_size < max(args.min_replay_size, args.unroll_length) + args.unroll_length:
+        errors.append(f"--max-replay-size {args.max_replay_size} must exceed min-replay-size "
+                      f"and unroll-length by at least one unroll ({args.unroll_length})")
+    if not 0.0 < args.discounting < 1.0:
+        errors.append(f"--discounting {args.discounting} must be in (0, 1)")
+    if args.logsumexp_penalty < 0:
+        errors.append(f"--logsumexp-penalty {args.logsumexp_penalty} must be >= 0")
+    if args.algo == "crl" and args.ablation != "none":
+        errors.append(f"--ablation {args.ablation} is an HCRL ablation; --algo crl has one stage")
+    if args.algo == "crl" and args.goal_sampling != "future":
+        errors.append("--goal-sampling fixed is defined for HCRL's stage 2; --algo crl uses future")
+    if args.goal_sampling == "fixed" and args.ablation == "state_goal":
+        errors.append("--goal-sampling fixed pairs goals with later (s, a); --ablation state_goal has no action")
+    if args.eval_only and not args.load_model:
+        errors.append("--eval-only needs --load-model PATH")
+    if args.load_model and not os.path.isfile(args.load_model):
+        errors.append(f"--load-model {args.load_model!r}: no such file")
+    if errors:
+        raise ValueError("invalid arguments:\n  " + "\n  ".join(errors))
+    return args
+
+
+# =========================================================================================
+# ENVS: the goal-env glue (vmap, episode counter, auto-reset with a fresh start and goal)
+# =========================================================================================
+class EnvState(NamedTuple):
+    inner: Any  # the task's brax State, batched over envs
+    t: jax.Array  # step within the episode
+    ep: jax.Array  # episode id per env: replay keeps episodes apart with it
+
+
+class Transition(NamedTuple):
+    obs: jax.Array  # o_t = concat(s_t, g)
+    action: jax.Array
+    ep: jax.Array
+    next_obs: jax.Array  # o_{t+1} before any auto-reset
+    terminated: jax.Array  # the task ended the episode (e.g. the ant fell)
+    truncated: jax.Array  # time limit, not a failure
+
+
+def env_reset(env, key, num_envs) -> EnvState:
+    inner = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+    zeros = jnp.zeros(num_envs, jnp.int32)
+    return EnvState(inner, zeros, zeros)
+
+
+def env_step(env, episode_length, es: EnvState, action, key):
+    """One vmapped step; finished envs restart with a NEW start and goal (unlike JaxGCRL #53)."""
+    nxt = jax.vmap(env.step)(es.inner, action)
+    t = es.t + 1
+    terminated = nxt.done > 0
+    truncated = (t >= episode_length) & ~terminated
+    done = terminated | truncated
+    tr = Transition(es.inner.obs, action, es.ep, nxt.obs, terminated, truncated)
+
+    def reset_done(nxt):
+        fresh = jax.vmap(env.reset)(jax.random.split(key, done.shape[0]))
+        pick = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
+        return jax.tree.map(pick, fresh, nxt)
+
+    inner = jax.lax.cond(done.any(), reset_done, lambda n: n, nxt)  # skip the reset when no env ended
+    es = EnvState(inner, jnp.where(done, 0, t), es.ep + done.astype(jnp.int32))
+    return es, tr
+
+
+# =========================================================================================
+# NETWORKS: psi1, psi2, phi1, phi2 and the actor pi (paper symbols)
+# =========================================================================================
+INIT = nn.initializers.variance_scaling(1 / 3, "fan_in", "uniform")  # U(+-1/sqrt(fan_in))
+
+
+class MLP(nn.Module):
+    out_dim: int
+    hidden_dim: int = 256
+    n_hidden: int = 2
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, x):
+        for _ in range(self.n_hidden):
+            x = nn.Dense(self.hidden_dim, kernel_init=INIT)(x)
+            if self.layer_norm:
+                x = nn.LayerNorm()(x)
+            x = nn.swish(x)
+        return nn.Dense(self.out_dim, kernel_init=INIT)(x)
+
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+class Actor(nn.Module):
+    """pi(a | s, g): tanh-Gaussian; log-std squashed into (-5, 2)."""
+
+    action_dim: int
+    hidden_dim: int = 256
+    n_hidden: int = 2
+
+    @nn.compact
+    def __call__(self, obs):
+        h = MLP(2 * self.action_dim, self.hidden_dim, self.n_hidden)(obs)
+        mean, raw = jnp.split(h, 2, axis=-1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1)
+        return mean, log_std
+
+
+def sample_action(mean, log_std, key):
+    """Reparameterised a = tanh(mean + std * eps) and log pi(a) with the tanh correction."""
+    eps = jax.random.normal(key, mean.shape)
+    u = mean + jnp.exp(log_std) * eps
+    a = jnp.tanh(u)
+    log_prob = -0.5 * eps**2 - log_std - 0.5 * jnp.log(2 * jnp.pi) - jnp.log(1 - a**2 + 1e-6)
+    return a, log_prob.sum(-1)
+
+
+# =========================================================================================
+# ENERGIES AND CONTRASTIVE LOSSES (pure functions: tests and readers call them directly)
+# =========================================================================================
+def pair_energy(kind: str, x, y):
+    """f(x, y) over the last axis, broadcasting the rest."""
+    if kind == "norm":  # -||x - y||_2
+        return -jnp.sqrt(jnp.sum((x - y) ** 2, -1) + 1e-6)
+    if kind == "l2":  # -||x - y||^2
+        return -jnp.sum((x - y) ** 2, -1)
+    if kind == "dot":  # x . y
+        return jnp.sum(x * y, -1)
+    if kind == "cos":  # x . y / (||x|| ||y||), per vector (JaxGCRL's global norms are a bug)
+        nx = jnp.linalg.norm(x, axis=-1)
+        ny = jnp.linalg.norm(y, axis=-1)
+        return jnp.sum(x * y, -1) / (nx * ny + 1e-6)
+    raise ValueError(f"--energy {kind!r}: choose norm, l2, dot or cos")
+
+
+def energy(kind: str, x, y):
+    """Logits L_ij = f(x_i, y_j) of shape (len(x), len(y)); positives on the diagonal."""
+    return pair_energy(kind, x[:, None, :], y[None, :, :])
+
+
+def contrastive_loss(kind: str, logits):
+    """Mean contrastive loss of an (N, B) logits matrix, N >= B: row i < B is positive with
+    column i; rows >= B are extra negatives (used by --goal-sampling fixed)."""
+    b = logits.shape[1]
+    diag = jnp.diagonal(logits[:b])
+    if kind == "infonce":  # -(1/B) sum_i [L_ii - lse_j L_ij]   (Eq. 8/9)
+        return -jnp.mean(diag - jax.nn.logsumexp(logits[:b], axis=1))
+    if kind == "infonce_bwd":  # softmax over (s, a) for each goal
+        return -jnp.mean(diag - jax.nn.logsumexp(logits, axis=0))
+    if kind == "infonce_sym":  # the sum of both, as JaxGCRL
+        return contrastive_loss("infonce", logits) + contrastive_loss("infonce_bwd", logits)
+    if kind == "sigmoid":  # BCE of sigmoid(L) against the identity (the paper's pseudo-code)
+        labels = jnp.eye(*logits.shape)
+        return jnp.mean(optax.sigmoid_binary_cross_entropy(logits, labels))
+    raise ValueError(f"--contrastive-loss {kind!r}")
+
+
+def logsumexp_penalty(logits):
+    """mean_i (lse_j L_ij)^2: keeps the logits from drifting (c = --logsumexp-penalty)."""
+    return jnp.mean(jax.nn.logsumexp(logits, axis=1) ** 2)
+
+
+def critic_objective(args: Args, logits):
+    return contrastive_loss(args.contrastive_loss, logits) + args.logsumexp_penalty * logsumexp_penalty(logits)
+
+
+def contrastive_metrics(logits):
+    b = logits.shape[1]
+    diag = jnp.diagonal(logits[:b])
+    return {
+        "categorical_accuracy": jnp.mean(jnp.argmax(logits[:b], axis=1) == jnp.arange(b)),
+        "logits_pos": jnp.mean(diag),
+        "logits_neg": (jnp.sum(logits) - jnp.sum(diag)) / (logits.size - b),
+    }
+
+
+# =========================================================================================
+# REPLAY BUFFER: a ring of per-env timelines; future states drawn directly (truncated geometric)
+# =========================================================================================
+class Buffer(NamedTuple):
+    data: Dict[str, jax.Array]  # each (capacity, num_envs, ...)
+    ptr: jax.Array  # next row to write
+    size: jax.Array  # rows written, <= capacity
+
+
+def buffer_init(capacity: int, template: Dict[str, jax.Array]) -> Buffer:
+    data = {k: jnp.zeros((capacity,) + v.shape, v.dtype) for k, v in template.items()}
+    return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def buffer_insert(buf: Buffer, rows: Dict[str, jax.Array]) -> Buffer:
+    """Write (U, num_envs, ...) rows at ptr; the oldest rows are overwritten, nothing shifts."""
+    cap = next(iter(buf.data.values())).shape[0]
+    n = next(iter(rows.values())).shape[0]
+    idx = (buf.ptr + jnp.arange(n)) % cap
+    data = {k: buf.data[k].at[idx].set(rows[k]) for k in buf.data}
+    return Buffer(data, (buf.ptr + n) % cap, jnp.minimum(buf.size + n, cap))
+
+
+def buffer_row(buf: Buffer, i):
+    """Physical row of logical index i (0 = oldest row still stored)."""
+    cap = buf.data["ep"].shape[0]
+    return (buf.ptr - buf.size + i) % cap
+
+
+def truncated_geometric(key, gamma, k_max):
+    """k in {1..k_max} with P(k) ~ gamma^k, by inverting the CDF (k_max >= 1)."""
+    u = jax.random.uniform(key, k_max.shape)
+    tail = 1.0 - gamma ** k_max.astype(jnp.float32)
+    k = 1 + jnp.floor(jnp.log1p(-u * tail) / jnp.log(gamma)).astype(jnp.int32)
+    return jnp.clip(k, 1, k_max)
+
+
+def sample_future_indices(buf: Buffer, key, batch_size: int, gamma: float):
+    """(env, t, t'): t uniform over stored steps that have a later step in their episode,
+    t' = t + k with k ~ truncated geometric up to the episode's last stored step."""
+    ep = buf.data["ep"]
+    cap, num_envs = ep.shape
+    k_env, k_t, k_off = jax.random.split(key, 3)
+    env_idx = jax.random.randint(k_env, (batch_size,), 0, num_envs)
+
+    def draw(key):
+        return jax.random.randint(key, (batch_size,), 0, buf.size - 1)  # logical t, never the newest
+
+    def has_future(t):
+        return ep[buffer_row(buf, t), env_idx] == ep[buffer_row(buf, t + 1), env_idx]
+
+    def redraw(carry):  # rejection keeps t uniform over valid steps (episode ends are rare)
+        t, key, n = carry
+        key, sub = jax.random.split(key)
+        t = jnp.where(has_future(t), t, draw(sub))
+        return t, key, n + 1
+
+    k_t, sub = jax.random.split(k_t)
+    t, _, _ = jax.lax.while_loop(
+        lambda c: (~has_future(c[0])).any() & (c[2] < 100), redraw, (draw(sub), k_t, 0))
+
+    # last logical index of t's episode: ep is nondecreasing along logical time, so bisect
+    ep_t = ep[buffer_row(buf, t), env_idx]
+
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = (lo + hi + 1) // 2
+        same = ep[buffer_row(buf, mid), env_idx] == ep_t
+        return jnp.where(same, mid, lo), jnp.where(same, hi, mid - 1)
+
+    lo, _ = jax.lax.fori_loop(0, int(math.ceil(math.log2(cap))) + 1, bisect,
+                              (t + 1, jnp.full_like(t, buf.size - 1)))
+    k = truncated_geometric(k_off, gamma, lo - t)
+    return env_idx, buffer_row(buf, t), buffer_row(buf, t + k)
+
+
+class Batch(NamedTuple):
+    s: jax.Array  # s_t (state part)
+    a: jax.Array  # a_t, the behaviour action
+    s_future: jax.Array  # s_{t'}, t' > t in the same episode
+    a_future: jax.Array  # a_{t'} (--goal-sampling fixed: the later (s, a))
+    g: jax.Array  # hindsight goal: achieved goal of s_{t'}
+    g_cmd: jax.Array  # the goal the episode was commanded with
+
+
+def sample_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int, goal_indices) -> Batch:
+    env_idx, row, row_f = sample_future_indices(buf, key, batch_size, gamma)
+    obs, obs_f = buf.data["obs"][row, env_idx], buf.data["obs"][row_f, env_idx]
+    return Batch(
+        s=obs[:, :state_dim], a=buf.data["action"][row, env_idx],
+        s_future=obs_f[:, :state_dim], a_future=buf.data["action"][row_f, env_idx],
+        g=obs_f[:, jnp.asarray(goal_indices)], g_cmd=obs[:, state_dim:])
+
+
+# =========================================================================================
+# LOSSES: stage 1 (Eq. 8), stage 2 (Eq. 9), actor (Eq. 13), temperature
+# =========================================================================================
+class Nets(NamedTuple):
+    psi1: MLP  # (s, a) -> R^intermediate   (CRL: psi(s, a) -> R^repr)
+    psi2: MLP  # s' -> R^intermediate
+    phi1: MLP  # R^intermediate -> R^repr
+    phi2: MLP  # g -> R^repr                (CRL: phi(g))
+    actor: Actor
+
+
+def make_nets(args: Args, action_dim: int) -> Nets:
+    enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm)
+    first = args.intermediate_dim if args.algo == "hcrl" else args.repr_dim
+    return Nets(MLP(first, **enc), MLP(args.intermediate_dim, **enc), MLP(args.repr_dim, **enc),
+                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden))
+
+
+def sa(s, a):
+    return jnp.concatenate([s, a], axis=-1)
+
+
+def stage1_loss(critic, nets: Nets, args: Args, b: Batch):
+    """Eq. (8): contrast psi1(s_i, a_i) with psi2(s'_j). Reaches psi1 and psi2 only."""
+    x = nets.psi1.apply(critic["psi1"], sa(b.s, b.a))
+    y = nets.psi2.apply(critic["psi2"], b.s_future)
+    logits = energy(args.energy, x, y)
+    return critic_objective(args, logits), contrastive_metrics(logits)
+
+
+def stage2_loss(critic, nets: Nets, args: Args, b: Batch):
+    """Eq. (9): contrast phi1(psi1(s_i, a_i)) with phi2(g_j). The gradient reaches psi1 too
+    (Sec. 4.2, Prop. 2) unless --ablation stop_grad; --ablation state_goal uses psi2(s_i)."""
+    if args.goal_sampling == "fixed":
+        # Sec. 4.2, last paragraph (our reading): the commanded goal is positive for a LATER
+        # (s, a) of its trajectory; the EARLIER (s, a) of the same trajectory and the other
+        # trajectories' (s, a) are negatives. Rows [later; earlier] x columns goals.
+        z = nets.psi1.apply(critic["psi1"], jnp.concatenate([sa(b.s_future, b.a_future), sa(b.s, b.a)]))
+        goals = b.g_cmd
+    elif args.ablation == "state_goal":  # aba-1: current state, no action
+        z = nets.psi2.apply(critic["psi2"], b.s)
+        goals = b.g
+    else:
+        z = nets.psi1.apply(critic["psi1"], sa(b.s, b.a))
+        goals = b.g
+    if args.ablation == "stop_grad":  # aba-2
+        z = jax.lax.stop_gradient(z)
+    x = nets.phi1.apply(critic["phi1"], z)
+    y = nets.phi2.apply(critic["phi2"], goals)
+    logits = energy(args.energy, x, y)
+    return critic_objective(args, logits), contrastive_metrics(logits)
+
+
+def crl_loss(critic, nets: Nets, args: Args, b: Batch):
+    """CRL baseline, Eqs. (6-7): one stage, contrast psi(s_i, a_i) with phi(g_j)."""
+    x = nets.psi1.apply(critic["psi1"], sa(b.s, b.a))
+    y = nets.phi2.apply(critic["phi2"], b.g)
+    logits = energy(args.energy, x, y)
+    return critic_objective(args, logits), contrastive_metrics(logits)
+
+
+def score(critic, nets: Nets, args: Args, s, a, g):
+    """The actor's objective f(phi1(psi1(s, a)), phi2(g)) per pair (CRL: f(psi(s, a), phi(g)))."""
+    x = nets.psi1.apply(critic["psi1"], sa(s, a))
+    if args.algo == "hcrl":
+        x = nets.phi1.apply(critic["phi1"], x)
+    return pair_energy(args.energy, x, nets.phi2.apply(critic["phi2"], g))
+
+
+def actor_loss(actor_params, critic, log_alpha, nets: Nets, args: Args, s, g, key):
+    """Eq. (13): mean_i [alpha log pi(a'_i|s_i, g_i) - f(phi1(psi1(s_i, a'_i)), phi2(g_i))];
+    the critic is a constant here, so only the actor moves."""
+    mean, log_std = nets.actor.apply(actor_params, jnp.concatenate([s, g], -1))
+    a, log_prob = sample_action(mean, log_std, key)
+    q = score(jax.lax.stop_gradient(critic), nets, args, s, a, g)
+    loss = jnp.mean(jnp.exp(log_alpha) * log_prob - q)
+    return loss, log_prob
+
+
+def alpha_loss(log_alpha, log_prob, target_entropy):
+    """SAC temperature: raise alpha when the entropy -log pi is below the target."""
+    return jnp.exp(log_alpha) * jnp.mean(jax.lax.stop_gradient(-log_prob - target_entropy))
+
+
+# =========================================================================================
+# TRAIN STEP
+# =========================================================================================
+class TrainState(NamedTuple):
+    params: Dict[str, Any]  # actor, critic {psi1, psi2, phi1, phi2}, log_alpha
+    opt: Dict[str, Any]  # one Adam per stage, so each stage moves only what its loss reaches
+    buffer: Buffer
+    env: EnvState
+    key: jax.Array
+
+
+class Train(NamedTuple):
+    """The pure functions of a run; state is always passed explicitly."""
+
+    init: Any  # key -> TrainState
+    prefill: Any  # (TrainState, num_unrolls) -> TrainState
+    update: Any  # (buffer, (params, opt), key) -> ((params, opt), metrics): one minibatch, all stages
+    train_epoch: Any  # (TrainState, num_steps) -> (TrainState, metrics per training step)
+    evaluate: Any  # (actor_params, key) -> eval metrics
+    nets: Nets
+    updates_per_step: int
+
+
+def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
+    nets = make_nets(args, env.action_size)
+    state_dim, goal_dim = env.state_dim, len(env.goal_indices)
+    target_entropy = -0.5 * env.action_size
+    adam = {"critic": optax.adam(args.critic_lr), "actor": optax.adam(args.actor_lr),
+            "alpha": optax.adam(args.alpha_lr)}
+    updates_per_step = args.num_envs * (args.episode_length - 1) // args.batch_size
+
+    def init(key) -> TrainState:
+        k_psi1, k_psi2, k_phi1, k_phi2, k_actor, k_env, key = jax.random.split(key, 7)
+        s = jnp.zeros((1, state_dim))
+        critic = {
+            "psi1": nets.psi1.init(k_psi1, jnp.zeros((1, state_dim + env.action_size))),
+            "psi2": nets.psi2.init(k_psi2, s),
+            "phi1": nets.phi1.init(k_phi1, jnp.zeros((1, args.intermediate_dim))),
+            "phi2": nets.phi2.init(k_phi2, jnp.zeros((1, goal_dim))),
+        }
+        if args.algo == "crl":  # psi(s, a) and phi(g) only
+            critic = {"psi1": critic["psi1"], "phi2": critic["phi2"]}
+        params = {"critic": critic, "actor": nets.actor.init(k_actor, jnp.zeros((1, state_dim + goal_dim))),
+                  "log_alpha": jnp.zeros(())}
+        opt = {"stage1": adam["critic"].init(critic), "actor": adam["actor"].init(params["actor"]),
+               "alpha": adam["alpha"].init(params["log_alpha"])}
+        if args.algo == "hcrl":
+            opt["stage2"] = adam["critic"].init(critic)
+        env_state = env_reset(env, k_env, args.num_envs)
+        template = {"obs": env_state.inner.obs[0], "action": jnp.zeros(env.action_size),
+                    "ep": env_state.ep[0]}
+        template = jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_envs,) + x.shape), template)
+        return TrainState(params, opt, buffer_init(args.max_replay_size, template), env_state, key)
+
+    # COLLECT
+    def collect(ts: TrainState, _=None):
+        def one_step(carry, _):
+            env_state, key = carry
+            key, k_act, k_reset = jax.random.split(key, 3)
+            mean, log_std = nets.actor.apply(ts.params["actor"], env_state.inner.obs)
+            action, _ = sample_action(mean, log_std, k_act)
+            env_state, tr = env_step(env, args.episode_length, env_state, action, k_reset)
+            return (env_state, key), tr
+
+        key, k_roll = jax.random.split(ts.key)
+        (env_state, _), trs = jax.lax.scan(one_step, (ts.env, k_roll), None, args.unroll_length)
+        buffer = buffer_insert(ts.buffer, {"obs": trs.obs, "action": trs.action, "ep": trs.ep})
+        return ts._replace(buffer=buffer, env=env_state, key=key), trs
+
+    def prefill(ts: TrainState, num_unrolls: int) -> TrainState:
+        return jax.lax.scan(lambda ts, _: (collect(ts)[0], None), ts, None, num_unrolls)[0]
+
+    def update(buffer: Buffer, carry, key):
+        params, opt = carry
+        opt = dict(opt)
+        k_batch, k_actor = jax.random.split(key)
+        # SAMPLE FUTURE STATES AND GOALS
+        b = sample_batch(buffer, k_batch, args.batch_size, args.discounting, state_dim, env.goal_indices)
+        critic, metrics = params["critic"], {}
+
+        def step(loss_fn, opt_name, critic):
+            (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(critic, nets, args, b)
+            upd, opt[opt_name] = adam["critic"].update(grads, opt[opt_name])
+            return optax.apply_updates(critic, upd), loss, m
+
+        if args.algo == "hcrl":
+            # STAGE 1: (s, a) against future states, Eq. (8)
+            critic, loss1, m1 = step(stage1_loss, "stage1", critic)
+            # STAGE 2: the stage-1 representation against goals, Eq. (9)
+            critic, loss2, m2 = step(stage2_loss, "stage2", critic)
+            metrics.update({"stage1_loss": loss1, "stage2_loss": loss2,
+                            **{f"stage1_{k}": v for k, v in m1.items()},
+                            **{f"stage2_{k}": v for k, v in m2.items()}})
+        else:
+            critic, loss, m = step(crl_loss, "stage1", critic)
+            metrics.update({"critic_loss": loss, **m})
+
+        # ACTOR AND ALPHA, Eq. (13), with the updated critic (Algorithm 1's order)
+        g = b.g_cmd if args.goal_sampling == "fixed" else b.g
+        (a_loss, log_prob), grads = jax.value_and_grad(actor_loss, has_aux=True)(
+            params["actor"], critic, params["log_alpha"], nets, args, b.s, g, k_actor)
+        upd, opt["actor"] = adam["actor"].update(grads, opt["actor"])
+        actor = optax.apply_updates(params["actor"], upd)
+        al_loss, grads = jax.value_and_grad(alpha_loss)(params["log_alpha"], log_prob, target_entropy)
+        upd, opt["alpha"] = adam["alpha"].update(grads, opt["alpha"])
+        log_alpha = optax.apply_updates(params["log_alpha"], upd)
+        metrics.update({"actor_loss": a_loss, "alpha_loss": al_loss, "entropy": -jnp.mean(log_prob),
+                        "alpha": jnp.exp(log_alpha)})
+        params = {"critic": critic, "actor": actor, "log_alpha": log_alpha}
+        return (params, opt), metrics
+
+    def training_step(ts: TrainState, _):
+        ts, _ = collect(ts)
+        key, k_upd = jax.random.split(ts.key)
+        (params, opt), metrics = jax.lax.scan(
+            functools.partial(update, ts.buffer), (ts.params, ts.opt), jax.random.split(k_upd, updates_per_step))
+        ts = ts._replace(params=params, opt=opt, key=key)
+        return ts, jax.tree.map(jnp.mean, metrics)
+
+    def train_epoch(ts: TrainState, num_steps: int):
+        """One jitted epoch: num_steps x (collect an unroll, then updates_per_step updates).
+        Metrics come back per training step, so a NaN can be traced to its step."""
+        return jax.lax.scan(training_step, ts, None, num_steps)
+
+    # EVAL
+    def evaluate(actor_params, key):
+        """Deterministic tanh(mean) actions, one episode per eval env."""
+        inner = jax.vmap(env.reset)(jax.random.split(key, args.num_eval_envs))
+        zeros = jnp.zeros(args.num_eval_envs)
+
+        def one_step(carry, _):
+            inner, active, reached, near, length, final_dist = carry
+            mean, _ = nets.actor.apply(actor_params, inner.obs)
+            nxt = jax.vmap(env.step)(inner, jnp.tanh(mean))
+            success = nxt.metrics["success"] * active
+            length = length + active
+            final_dist = jnp.where(active > 0, nxt.metrics["dist"], final_dist)
+            active = active * (1 - nxt.done)
+            return (nxt, active, jnp.maximum(reached, success), near + success, length, final_dist), None
+
+        carry = (inner, jnp.ones(args.num_eval_envs), zeros, zeros, zeros, zeros)
+        (_, _, reached, near, length, final_dist), _ = jax.lax.scan(one_step, carry, None, args.episode_length)
+        return {"success_rate": reached.mean(), "time_near_goal": near.mean(),
+                "final_dist": final_dist.mean(), "episode_length": length.mean()}
+
+    return Train(init, prefill, update, train_epoch, evaluate, nets, updates_per_step)
+
+
+# =========================================================================================
+# MAIN: seeding, logging, the loop over evaluations, checkpoints, the summary
+# =========================================================================================
+def run_plan(args: Args) -> Dict[str, int]:
+    """Exact step accounting: prefill, then num_evals epochs of equal length; >= total_env_steps."""
+    per_unroll = args.num_envs * args.unroll_length
+    prefill_unrolls = math.ceil(args.min_replay_size / args.unroll_length)
+    remaining = max(args.total_env_steps - prefill_unrolls * per_unroll, 0)
+    steps_per_epoch = max(1, math.ceil(remaining / (args.num_evals * per_unroll)))
+    total = (prefill_unrolls + args.num_evals * steps_per_epoch) * per_unroll
+    return {"prefill_unrolls": prefill_unrolls, "steps_per_epoch": steps_per_epoch,
+            "env_steps_per_epoch": steps_per_epoch * per_unroll,
+            "prefill_env_steps": prefill_unrolls * per_unroll, "total_env_steps": total}
+
+
+def save_params(path: str, params) -> None:
+    with open(path + ".tmp", "wb") as f:
+        f.write(flax.serialization.to_bytes(params))
+    os.replace(path + ".tmp", path)  # a crash mid-write never leaves a broken checkpoint
+
+
+def load_params(path: str, template):
+    with open(path, "rb") as f:
+        return flax.serialization.from_bytes(template, f.read())
+
+
+def versions() -> Dict[str, str]:
+    import brax
+    import mujoco
+
+    out = {"python": platform.python_version(), "jax": jax.__version__, "flax": flax.__version__,
+           "optax": optax.__version__, "brax": brax.__version__, "mujoco": mujoco.__version__,
+           "device": str(jax.devices()[0].device_kind)}
+    try:
+        out["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                           cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+    except OSError:
+        out["git_commit"] = ""
+    return out
+
+
+def fmt_time(seconds: float) -> str:
+    m, s = divmod(int(seconds), 60)
+    return f"{m // 60}h{m % 60:02d}m" if m >= 60 else f"{m}m{s:02d}s"
+
+
+class Logger:
+    """CSV rows (one per seed and evaluation), TensorBoard scalars and optional wandb."""
+
+    def __init__(self, args: Args, run_dir: str):
+        from tensorboardX import SummaryWriter
+
+        self.csv_path = os.path.join(run_dir, "progress.csv")
+        self.csv_file, self.writer_csv = None, None
+        self.tb = SummaryWriter(run_dir)
+        self.tb.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
+            f"|{k}|{v}|" for k, v in vars(args).items()))
+        self.wandb = None
+        if args.track:
+            import wandb
+
+            wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, config=vars(args),
+                       name=os.path.basename(run_dir), dir=run_dir)
+            self.wandb = wandb
+
+    def log(self, env_steps: int, rows: list, scalars: Dict[str, float]) -> None:
+        if self.csv_file is None:
+            self.csv_file = open(self.csv_path, "w", newline="")
+            self.writer_csv = csv.DictWriter(self.csv_file, fieldnames=list(rows[0]))
+            self.writer_csv.writeheader()
+        self.writer_csv.writerows(rows)
+        self.csv_file.flush()
+        for k, v in scalars.items():
+            self.tb.add_scalar(k, v, env_steps)
+        self.tb.flush()
+        if self.wandb:
+            self.wandb.log(scalars, step=env_steps)
+
+    def close(self):
+        if self.csv_file:
+            self.csv_file.close()
+        self.tb.close()
+        if self.wandb:
+            self.wandb.finish()
+
+
+def main(args: Args) -> Dict[str, Any]:
+    env = envs_lib.make_env(args.env, backend=args.backend)
+    args = validate(args, env)
+    if args.energy == "auto":
+        args = dataclasses.replace(args, energy=env.energy)
+    plan = run_plan(args)
+    run_name = f"{args.env}__{args.exp_name}__{args.algo}__{args.seed}__{int(time.time())}"
+    run_dir = os.path.join(args.logdir, run_name)
+    os.makedirs(run_dir, exist_ok=True)
+    print(f"run {run_name}: {plan['total_env_steps']:,} env steps "
+          f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
+          f"{args.num_seeds} seed(s), energy {args.energy}, device {jax.devices()[0].device_kind}", flush=True)
+
+    train = make_train(args, env)
+    seeds = np.arange(args.seed, args.seed + args.num_seeds)
+    # Seeding: one key per seed, split by name so no stream is reused.
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
+    k_train, k_eval = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
+    vinit = jax.jit(jax.vmap(train.init))
+    vprefill = jax.jit(jax.vmap(lambda ts: train.prefill(ts, plan["prefill_unrolls"])), donate_argnums=0)
+    vepoch = jax.jit(jax.vmap(lambda ts: train.train_epoch(ts, plan["steps_per_epoch"])), donate_argnums=0)
+    veval = jax.jit(jax.vmap(train.evaluate))
+
+    ts = vinit(k_train)
+    if args.load_model:
+        params = load_params(args.load_model, jax.tree.map(lambda x: x[0], ts.params))
+        ts = ts._replace(params=jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_seeds,) + x.shape), params))
+
+    logger = Logger(args, run_dir)
+    summary: Dict[str, Any] = {"config": vars(args), "plan": plan, "versions": versions(),
+                               "updates_per_training_step": train.updates_per_step, "seeds": seeds.tolist(),
+                               "status": "running", "evals": []}
+    summary_path = os.path.join(run_dir, "summary.json")
+    start = time.time()
+    env_steps, compile_s, train_s, steady_s, steady_steps = 0, 0.0, 0.0, 0.0, 0
+
+    def do_eval(params_actor, step_idx):
+        k = jax.vmap(lambda k: jax.random.fold_in(k, step_idx))(k_eval)
+        r = jax.device_get(veval(params_actor, k))
+        return {m: np.asarray(v) for m, v in r.items()}
+
+    def record(res, extra_scalars, train_metrics):
+        rows = []
+        for i, seed in enumerate(seeds):
+            rows.append({"env_steps": env_steps, "seed": int(seed),
+                         **{m: float(v[i]) for m, v in res.items()},
+                         **{m: float(v[i]) for m, v in train_metrics.items()},
+                         "sps": extra_scalars.get("charts/SPS", float("nan")), "elapsed_s": time.time() - start})
+        scalars = {f"eval/{m}": float(v.mean()) for m, v in res.items()}
+        scalars.update({f"eval/{m}_std": float(v.std()) for m, v in res.items()})
+        if args.num_seeds > 1:
+            scalars.update({f"eval/{m}_seed{s}": float(v[i]) for m, v in res.items() for i, s in enumerate(seeds)})
+        scalars.update({f"losses/{m}": float(v.mean()) for m, v in train_metrics.items()})
+        scalars.update(extra_scalars)
+        logger.log(env_steps, rows, scalars)
+        summary["evals"].append({"env_steps": env_steps, **{m: v.tolist() for m, v in res.items()}})
+
+    def write_summary():
+        with open(summary_path + ".tmp", "w") as f:
+            json.dump(summary, f, indent=1, default=float)
+        os.replace(summary_path + ".tmp", summary_path)
+
+    try:
+        if args.eval_only:
+            res = do_eval(ts.params["actor"], 0)
+            record(res, {}, {})
+            summary.update(status="eval_only", final={m: {"per_seed": v.tolist(), "mean": float(v.mean()),
+                                                          "std": float(v.std())} for m, v in res.items()})
+            print(f"eval of {args.load_model}: success {res['success_rate'].mean():.3f}", flush=True)
+            return summary
+
+        t0 = time.time()
+        ts = jax.block_until_ready(vprefill(ts))
+        env_steps = plan["prefill_env_steps"]
+        prefill_s = time.time() - t0
+        print(f"prefill: {env_steps:,} env steps per seed in {prefill_s:.1f}s (compile included)", flush=True)
+        for epoch in range(args.num_evals):
+            t0 = time.time()
+            if epoch == 0:  # compile explicitly, so compile time and steady speed are measured apart
+                compiled = vepoch.lower(ts).compile()
+                compile_s = time.time() - t0
+                print(f"compiled the training epoch in {compile_s:.1f}s", flush=True)
+                t0 = time.time()
+            ts, metrics = compiled(ts)
+            metrics = jax.device_get(metrics)
+            dt = time.time() - t0
+            train_s += dt
+            steady_s += dt  # compile was timed apart above, so every epoch counts as steady
+            steady_steps += plan["env_steps_per_epoch"] * args.num_seeds
+            env_steps += plan["env_steps_per_epoch"]
+            bad = [m for m, v in metrics.items() if not np.all(np.isfinite(v))]
+            if bad:  # NaN: say where, keep what was logged
+                v = np.asarray(metrics[bad[0]]).reshape(args.num_seeds, -1)  # (seeds, steps)
+                first = int(np.argmax((~np.isfinite(v)).any(axis=0)))
+                at = env_steps - plan["env_steps_per_epoch"] + (first + 1) * args.num_envs * args.unroll_length
+                summary.update(status="nan", nan={"metric": bad[0], "all": bad, "env_steps": at})
+                raise FloatingPointError(f"NaN in losses/{bad[0]} at env step {at:,} (epoch {epoch}); "
+                                         f"logged results kept in {run_dir}")
+            res = do_eval(ts.params["actor"], epoch + 1)
+            sps = steady_steps / steady_s
+            elapsed = time.time() - start
+            eta = (args.num_evals - epoch - 1) * (elapsed - compile_s - prefill_s) / (epoch + 1)
+            train_means = {m: np.asarray(v).mean(axis=-1) for m, v in metrics.items()}  # (seeds,)
+            record(res, {"charts/SPS": sps, "charts/env_steps": env_steps}, train_means)
+            sr = res["success_rate"]
+            print(f"[{args.env} {args.algo}] step {env_steps:,}/{plan['total_env_steps']:,} | "
+                  f"{sps:,.0f} sps | success {sr.mean():.3f}" + (f"±{sr.std():.3f}" if args.num_seeds > 1 else "")
+                  + f" | near {res['time_near_goal'].mean():.1f} | dist {res['final_dist'].mean():.2f} | "
+                  f"elapsed {fmt_time(elapsed)} | ETA {fmt_time(eta)}", flush=True)
+            if args.save_model:
+                save_params(os.path.join(run_dir, "model.msgpack"), jax.tree.map(lambda x: x[0], ts.params))
+            write_summary()
+
+        total_s = time.time() - start
+        summary.update(
+            status="done", env_steps=env_steps, compile_s=compile_s, prefill_s=prefill_s, train_s=train_s,
+            wall_s=total_s, steady_sps=steady_steps / steady_s if steady_s else None,
+            end_to_end_sps=env_steps * args.num_seeds / total_s,
+            final={m: {"per_seed": v.tolist(), "mean": float(v.mean()), "std": float(v.std())}
+                   for m, v in res.items()})
+        if args.save_model:
+            for i, seed in enumerate(seeds):
+                save_params(os.path.join(run_dir, f"model_seed{seed}.msgpack"),
+                            jax.tree.map(lambda x: x[i], ts.params))
+        print(f"done: {env_steps:,} env steps per seed in {fmt_time(total_s)} (compile {compile_s:.1f}s), "
+              f"steady {summary['steady_sps'] or float('nan'):,.0f} sps, "
+              f"success {res['success_rate'].mean():.3f}±{res['success_rate'].std():.3f}; {run_dir}", flush=True)
+        return summary
+    finally:
+        summary["run_dir"] = run_dir
+        write_summary()
+        logger.close()
+
+
+if __name__ == "__main__":
+    try:
+        main(tyro.cli(Args))
+    except (ValueError, FloatingPointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

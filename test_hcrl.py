@@ -1,0 +1,448 @@
+"""Property tests for hcrl.py and envs.py. Tiny configs; CPU; `pytest -n 2` in CI.
+
+Identities are checked against naive Python references on random inputs (hypothesis);
+gradients that must vanish are checked to be exactly zero, those that must flow to be non-zero.
+"""
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+
+import flax
+import jax
+
+jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), ".jax_cache"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import tyro  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+import envs  # noqa: E402
+import hcrl  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+LOSSES = ["infonce", "infonce_bwd", "infonce_sym", "sigmoid"]
+ENERGIES = ["norm", "l2", "dot", "cos"]
+TINY = ["--env", "point_mass", "--num-envs", "4", "--episode-length", "10", "--batch-size", "12",
+        "--unroll-length", "5", "--min-replay-size", "10", "--max-replay-size", "40",
+        "--num-eval-envs", "4", "--hidden-dim", "16", "--intermediate-dim", "8", "--repr-dim", "4",
+        "--total-env-steps", "400", "--num-evals", "2"]
+fast = settings(max_examples=25, deadline=None)
+
+
+def parse(argv):
+    return tyro.cli(hcrl.Args, args=argv)
+
+
+# ---------------------------------------------------------------------------------------
+# Energies and contrastive losses
+# ---------------------------------------------------------------------------------------
+def naive_loss(kind, L):
+    """Row-by-row / column-by-column reference in float64. Rows >= B are extra negatives."""
+    L = np.asarray(L, np.float64)
+    n, b = L.shape
+    lse = lambda v: np.log(np.sum(np.exp(v - v.max()))) + v.max()  # noqa: E731
+    fwd = -np.mean([L[i, i] - lse(L[i, :]) for i in range(b)])
+    bwd = -np.mean([L[j, j] - lse(L[:, j]) for j in range(b)])
+    if kind == "infonce":
+        return fwd
+    if kind == "infonce_bwd":
+        return bwd
+    if kind == "infonce_sym":
+        return fwd + bwd
+    sig = 1 / (1 + np.exp(-L))
+    total = 0.0
+    for i in range(n):
+        for j in range(b):
+            y = 1.0 if i == j else 0.0
+            total += -(y * np.log(sig[i, j]) + (1 - y) * np.log(1 - sig[i, j]))
+    return total / (n * b)
+
+
+# few distinct shapes: every new shape recompiles the eager ops, values vary freely
+logit_mats = st.tuples(st.sampled_from([2, 7]), st.sampled_from([0, 3]), st.integers(0, 2**31 - 1)).map(
+    lambda t: np.random.default_rng(t[2]).normal(0, 3, (t[0] + t[1], t[0])).astype(np.float32))
+
+
+@pytest.mark.parametrize("kind", LOSSES)
+@fast
+@given(L=logit_mats)
+def test_contrastive_loss_matches_naive_loop(kind, L):
+    np.testing.assert_allclose(hcrl.contrastive_loss(kind, jnp.asarray(L)), naive_loss(kind, L), rtol=1e-4, atol=1e-4)
+
+
+@fast
+@given(L=logit_mats, c=st.lists(st.floats(-50, 50), min_size=13, max_size=13))
+def test_forward_infonce_invariant_to_row_constants(L, c):
+    shifted = L + np.asarray(c, np.float32)[: L.shape[0], None]
+    np.testing.assert_allclose(hcrl.contrastive_loss("infonce", shifted), hcrl.contrastive_loss("infonce", L), atol=1e-3)
+
+
+@fast
+@given(b=st.sampled_from([2, 3, 64]))
+def test_infonce_near_zero_when_strongly_diagonal(b):
+    L = 50.0 * jnp.eye(b)
+    for kind in ["infonce", "infonce_bwd", "infonce_sym"]:
+        assert 0 <= float(hcrl.contrastive_loss(kind, L)) < 1e-6 * b
+    assert float(hcrl.contrastive_loss("infonce", -L)) > math.log(b - 1) if b > 2 else True
+
+
+def test_logsumexp_penalty_is_mean_squared_row_lse():
+    L = np.random.default_rng(0).normal(size=(7, 7))
+    ref = np.mean([np.log(np.exp(row).sum()) ** 2 for row in L])
+    np.testing.assert_allclose(hcrl.logsumexp_penalty(jnp.asarray(L)), ref, rtol=1e-5)
+
+
+vec_pairs = st.tuples(st.sampled_from([1, 6]), st.sampled_from([1, 5]), st.sampled_from([1, 16]),
+                      st.integers(0, 2**31 - 1)).map(
+    lambda t: tuple(np.random.default_rng(t[3]).normal(0, 2, (n, t[2])).astype(np.float32) for n in t[:2]))
+
+
+@fast
+@given(xy=vec_pairs)
+def test_energy_identities(xy):
+    x, y = xy
+    logits = {k: np.asarray(hcrl.energy(k, x, y)) for k in ENERGIES}
+    for k in ENERGIES:
+        assert logits[k].shape == (len(x), len(y))
+    assert np.all(logits["norm"] <= 0)
+    np.testing.assert_allclose(logits["l2"], -(logits["norm"] ** 2 - 1e-6), rtol=1e-4, atol=1e-4)
+    assert np.all(np.abs(logits["cos"]) <= 1 + 1e-5)
+    np.testing.assert_allclose(np.asarray(hcrl.energy("dot", y, x)), logits["dot"].T, rtol=1e-5, atol=1e-5)
+    ref = np.array([[x_i @ y_j / (np.linalg.norm(x_i) * np.linalg.norm(y_j) + 1e-6) for y_j in y] for x_i in x])
+    np.testing.assert_allclose(logits["cos"], ref, rtol=1e-4, atol=1e-5)
+
+
+@fast
+@given(xy=vec_pairs)
+def test_norm_energy_is_max_on_identical_inputs(xy):
+    x, _ = xy
+    np.testing.assert_allclose(np.diagonal(np.asarray(hcrl.energy("norm", x, x))), -1e-3, rtol=1e-3)
+    np.testing.assert_allclose(np.diagonal(np.asarray(hcrl.energy("l2", x, x))), 0.0, atol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------
+# Gradient flow: stage 2 into psi1, the ablations, actor and stage 1 isolation
+# ---------------------------------------------------------------------------------------
+def nets_and_batch(argv=()):
+    env = envs.make_env("point_mass")
+    args = hcrl.validate(parse([*TINY, *argv]), env)
+    args = dataclasses.replace(args, energy="norm")
+    train = hcrl.make_train(args, env)
+    ts = train.init(jax.random.PRNGKey(0))
+    k = jax.random.split(jax.random.PRNGKey(1), 6)
+    b = hcrl.Batch(s=jax.random.normal(k[0], (12, 4)), a=jax.random.uniform(k[1], (12, 2), minval=-1),
+                   s_future=jax.random.normal(k[2], (12, 4)), a_future=jax.random.uniform(k[3], (12, 2), minval=-1),
+                   g=jax.random.normal(k[4], (12, 2)), g_cmd=jax.random.normal(k[5], (12, 2)))
+    return args, train, ts, b
+
+
+def grad_norms(loss_fn, critic, nets, args, b):
+    grads = jax.grad(lambda c: loss_fn(c, nets, args, b)[0])(critic)
+    return {name: float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g))) for name, g in grads.items()}
+
+
+@pytest.mark.parametrize("ablation,reached,untouched", [
+    ("none", {"psi1", "phi1", "phi2"}, {"psi2"}),
+    ("stop_grad", {"phi1", "phi2"}, {"psi1", "psi2"}),
+    ("state_goal", {"psi2", "phi1", "phi2"}, {"psi1"}),
+])
+def test_stage2_gradient_flow(ablation, reached, untouched):
+    args, train, ts, b = nets_and_batch(["--ablation", ablation])
+    g = grad_norms(hcrl.stage2_loss, ts.params["critic"], train.nets, args, b)
+    assert all(g[n] > 0 for n in reached), g
+    assert all(g[n] == 0.0 for n in untouched), g
+
+
+def test_stage1_touches_only_psi():
+    args, train, ts, b = nets_and_batch()
+    g = grad_norms(hcrl.stage1_loss, ts.params["critic"], train.nets, args, b)
+    assert g["psi1"] > 0 and g["psi2"] > 0 and g["phi1"] == 0.0 and g["phi2"] == 0.0
+
+
+def test_actor_loss_has_no_critic_gradient_and_moves_the_actor():
+    args, train, ts, b = nets_and_batch()
+    p = ts.params
+    f = lambda actor, critic: hcrl.actor_loss(actor, critic, p["log_alpha"], train.nets, args, b.s, b.g,  # noqa: E731
+                                              jax.random.PRNGKey(3))[0]
+    g_actor, g_critic = jax.grad(f, argnums=(0, 1))(p["actor"], p["critic"])
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g_critic))
+    assert sum(float(jnp.abs(x).sum()) for x in jax.tree.leaves(g_actor)) > 0
+
+
+def filled_buffer(train, ts, unrolls=3):
+    return train.prefill(ts, unrolls)
+
+
+@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
+def test_full_update_moves_what_each_stage_reaches(algo_args):
+    """One update (both stages, actor, alpha) on real replay: stage 2 has its own Adam moments,
+    so psi2 moves only through stage 1; under stop_grad psi1 moves only through stage 1 too."""
+    args, train, ts, _ = nets_and_batch(algo_args)
+    ts = filled_buffer(train, ts)
+    (params, _), metrics = train.update(ts.buffer, (ts.params, ts.opt), jax.random.PRNGKey(5))
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    changed = lambda a, b: any(bool(jnp.any(x != y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
+    for name in params["critic"]:
+        assert changed(params["critic"][name], ts.params["critic"][name]), name
+    assert changed(params["actor"], ts.params["actor"])
+    assert float(params["log_alpha"]) != float(ts.params["log_alpha"])
+
+
+# ---------------------------------------------------------------------------------------
+# Replay buffer and the future sampler
+# ---------------------------------------------------------------------------------------
+def synthetic_buffer(cap, num_envs, steps, seed=0, max_ep=30):
+    """Insert `steps` rows per env with random episode lengths; obs[..., 0] = global time."""
+    rng = np.random.default_rng(seed)
+    ep = np.zeros((steps, num_envs), np.int32)
+    for e in range(num_envs):
+        t, i = 0, 0
+        while t < steps:
+            n = int(rng.integers(1, max_ep))
+            ep[t:t + n, e] = i
+            t, i = t + n, i + 1
+    obs = np.broadcast_to(np.arange(steps, dtype=np.float32)[:, None, None], (steps, num_envs, 3)).copy()
+    template = {"obs": jnp.zeros((num_envs, 3)), "action": jnp.zeros((num_envs, 1)), "ep": jnp.zeros(num_envs, jnp.int32)}
+    buf = hcrl.buffer_init(cap, template)
+    for start in range(0, steps, 7):  # uneven chunks: the ring wraps mid-insert
+        sl = slice(start, min(start + 7, steps))
+        buf = hcrl.buffer_insert(buf, {"obs": jnp.asarray(obs[sl]), "action": jnp.zeros((sl.stop - sl.start, num_envs, 1)),
+                                       "ep": jnp.asarray(ep[sl])})
+    return buf, ep, obs
+
+
+@settings(max_examples=10, deadline=None)
+@given(cap=st.sampled_from([20, 63]), extra=st.integers(0, 100), seed=st.integers(0, 1000))
+def test_ring_buffer_keeps_the_newest_rows_in_order(cap, extra, seed):
+    steps = cap + extra
+    buf, ep, obs = synthetic_buffer(cap, 3, steps, seed)
+    assert int(buf.size) == min(cap, steps)
+    logical = np.asarray(hcrl.buffer_row(buf, jnp.arange(int(buf.size))))
+    np.testing.assert_array_equal(np.asarray(buf.data["obs"])[logical, :, 0][:, 0], obs[steps - int(buf.size):, 0, 0])
+
+
+@settings(max_examples=10, deadline=None)
+@given(cap=st.sampled_from([30, 97]), extra=st.integers(0, 200), seed=st.integers(0, 1000))
+def test_future_sampler_stays_in_episode_and_in_the_future(cap, extra, seed):
+    buf, ep, obs = synthetic_buffer(cap, 4, cap + extra, seed)
+    env_idx, row, row_f = jax.jit(hcrl.sample_future_indices, static_argnums=(2, 3))(
+        buf, jax.random.PRNGKey(seed), 512, 0.9)
+    time_t = np.asarray(buf.data["obs"])[np.asarray(row), np.asarray(env_idx), 0]
+    time_f = np.asarray(buf.data["obs"])[np.asarray(row_f), np.asarray(env_idx), 0]
+    ep_buf = np.asarray(buf.data["ep"])
+    assert np.all(time_f > time_t)
+    np.testing.assert_array_equal(ep_buf[np.asarray(row), np.asarray(env_idx)], ep_buf[np.asarray(row_f), np.asarray(env_idx)])
+
+
+@pytest.mark.parametrize("gamma,k_max", [(0.9, 5), (0.95, 40), (0.99, 1000), (0.99, 1)])
+def test_truncated_geometric_matches_its_pmf(gamma, k_max):
+    """Total-variation distance between 200k draws and gamma^k / Z on {1..k_max} below 0.01
+    (the sampling error of a TV estimate at this size is about 0.003 for 40 bins)."""
+    n = 200_000
+    k = np.asarray(hcrl.truncated_geometric(jax.random.PRNGKey(0), gamma, jnp.full(n, k_max)))
+    assert k.min() >= 1 and k.max() <= k_max
+    pmf = gamma ** np.arange(1, k_max + 1)
+    pmf /= pmf.sum()
+    emp = np.bincount(k, minlength=k_max + 1)[1:] / n
+    assert 0.5 * np.abs(emp - pmf).sum() < 0.01 + 0.5 * math.sqrt(k_max / n)
+
+
+def test_sampled_offsets_follow_gamma_k():
+    """One long episode per env: offsets t' - t are geometric(gamma) truncated at the episode end;
+    compare the histogram of offsets 1..30 with the exact mixture over sampled t (TV < 0.02)."""
+    cap, gamma = 400, 0.9
+    template = {"obs": jnp.zeros((2, 1)), "action": jnp.zeros((2, 1)), "ep": jnp.zeros(2, jnp.int32)}
+    buf = hcrl.buffer_insert(hcrl.buffer_init(cap, template), {
+        "obs": jnp.arange(cap, dtype=jnp.float32)[:, None, None] * jnp.ones((1, 2, 1)),
+        "action": jnp.zeros((cap, 2, 1)), "ep": jnp.zeros((cap, 2), jnp.int32)})
+    sample = jax.jit(hcrl.sample_future_indices, static_argnums=(2, 3))
+    offsets, starts = [], []
+    for i in range(40):
+        env_idx, row, row_f = sample(buf, jax.random.PRNGKey(i), 4096, gamma)
+        offsets.append(np.asarray(row_f) - np.asarray(row))
+        starts.append(np.asarray(row))
+    offsets, starts = np.concatenate(offsets), np.concatenate(starts)
+    k = np.arange(1, cap)
+    expected = np.zeros(cap)
+    for t in np.unique(starts):  # exact distribution given t, weighted by how often t was drawn
+        k_max = cap - 1 - t
+        p = gamma ** k[:k_max]
+        expected[1:k_max + 1] += (starts == t).sum() * p / p.sum()
+    expected /= expected.sum()
+    emp = np.bincount(offsets, minlength=cap)[:cap] / len(offsets)
+    assert 0.5 * np.abs(emp - expected).sum() < 0.02
+    # and the untruncated bulk follows gamma^k: P(k+1)/P(k) ~ gamma for small k
+    ratios = emp[2:10] / emp[1:9]
+    np.testing.assert_allclose(ratios, gamma, atol=0.05)
+
+
+# ---------------------------------------------------------------------------------------
+# Env invariants, for every registered task (one compiled probe per task)
+# ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def env_probe():
+    cache = {}
+
+    def probe(name):
+        if name not in cache:
+            env = envs.make_env(name)
+            n, steps = 3, 12
+
+            def f(key):
+                k_reset, k_act = jax.random.split(key)
+                s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+                acts = jax.random.uniform(k_act, (steps, n, env.action_size), minval=-1, maxval=1)
+                last, obs = jax.lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), jax.vmap(env.step)(s, a).obs), s0, acts)
+                ach = env.achieved_goal(s0.obs)
+                on = jax.vmap(env.with_goal)(s0, ach)
+                off = jax.vmap(env.with_goal)(s0, ach + 10 * env.goal_reach_thresh + 1.0)
+                return s0, obs, on, off
+
+            cache[name] = (env, jax.jit(f))
+        return cache[name]
+
+    return probe
+
+
+@pytest.mark.parametrize("name", sorted(envs.REGISTRY))
+def test_env_invariants(name, env_probe):
+    env, f = env_probe(name)
+    s0, obs, on, off = f(jax.random.PRNGKey(0))
+    assert env.observation_size == env.state_dim + len(env.goal_indices)
+    assert s0.obs.shape == (3, env.observation_size) and obs.shape[-1] == env.observation_size
+    assert max(env.goal_indices) < env.state_dim
+    assert np.all(np.isfinite(np.asarray(obs))) and np.all(np.isfinite(np.asarray(s0.obs)))
+    goals = np.asarray(s0.obs[:, env.state_dim:])
+    assert np.abs(goals[0] - goals[1]).max() > 1e-3 or np.abs(goals[0] - goals[2]).max() > 1e-3, "goal must vary across resets"
+    np.testing.assert_allclose(np.asarray(on.obs[:, env.state_dim:]), np.asarray(env.achieved_goal(s0.obs)), atol=1e-4)
+    assert np.all(np.asarray(on.metrics["success"]) == 1.0)
+    assert np.all(np.asarray(off.metrics["success"]) == 0.0)
+    again = f(jax.random.PRNGKey(0))
+    for a, b in zip(jax.tree.leaves((s0, obs)), jax.tree.leaves(again[:2])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # reset and step must return the same structure and dtypes (else a jitted step compiles twice)
+    s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    s1 = jax.eval_shape(env.step, s, jax.ShapeDtypeStruct((env.action_size,), jnp.float32))
+    assert jax.tree.structure(s) == jax.tree.structure(s1)
+    assert [(x.shape, x.dtype) for x in jax.tree.leaves(s)] == [(x.shape, x.dtype) for x in jax.tree.leaves(s1)]
+
+
+def test_unknown_env_lists_valid_names():
+    with pytest.raises(ValueError, match="point_mass"):
+        envs.make_env("no_such_env")
+
+
+def test_auto_reset_draws_new_goals():
+    """Inside a rollout, every episode restarts with a fresh goal (JaxGCRL #53 kept the first)."""
+    env = envs.make_env("point_mass")
+    es = hcrl.env_reset(env, jax.random.PRNGKey(0), 8)
+    goals = [np.asarray(es.inner.obs[:, 4:])]
+    step = jax.jit(lambda es, a, k: hcrl.env_step(env, 5, es, a, k))
+    for i in range(15):
+        es, tr = step(es, jnp.zeros((8, 2)), jax.random.PRNGKey(i + 1))
+        if i % 5 == 4:
+            assert np.all(np.asarray(tr.truncated)) and np.all(np.asarray(es.t) == 0)
+            goals.append(np.asarray(es.inner.obs[:, 4:]))
+    assert np.all(np.asarray(es.ep) == 3)
+    for a, b in zip(goals, goals[1:]):
+        assert np.all(np.abs(a - b).max(axis=1) > 1e-6)
+
+
+# ---------------------------------------------------------------------------------------
+# Tiny end-to-end runs through the CLI
+# ---------------------------------------------------------------------------------------
+def run_cli(tmp_path, *extra):
+    summary = hcrl.main(parse([*TINY, "--logdir", str(tmp_path), *extra]))
+    rows = list(csv.DictReader(open(os.path.join(summary["run_dir"], "progress.csv"))))
+    on_disk = json.load(open(os.path.join(summary["run_dir"], "summary.json")))
+    return summary, rows, on_disk
+
+
+@pytest.mark.parametrize("extra", [
+    [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed"],
+    ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"],
+])
+def test_end_to_end_outputs(tmp_path, extra):
+    summary, rows, on_disk = run_cli(tmp_path, *extra)
+    plan = summary["plan"]
+    assert summary["env_steps"] == plan["total_env_steps"] >= 400
+    assert on_disk["status"] == "done" and on_disk["env_steps"] == summary["env_steps"]
+    assert len(rows) == 2 and int(rows[-1]["env_steps"]) == summary["env_steps"]
+    for key in ["success_rate", "time_near_goal", "final_dist", "sps"]:
+        assert np.isfinite(float(rows[-1][key]))
+    assert 0.0 <= float(rows[-1]["success_rate"]) <= 1.0
+    assert on_disk["compile_s"] > 0 and on_disk["steady_sps"] > 0 and on_disk["versions"]["jax"] == jax.__version__
+
+
+def test_two_seeds_in_one_process(tmp_path):
+    summary, rows, _ = run_cli(tmp_path, "--num-seeds", "2", "--seed", "7")
+    assert {int(r["seed"]) for r in rows} == {7, 8} and len(rows) == 4
+    assert len(summary["final"]["success_rate"]["per_seed"]) == 2
+    a, b = [r for r in rows if r["env_steps"] == rows[-1]["env_steps"]]
+    assert a["actor_loss"] != b["actor_loss"]  # independent seeds, not copies
+
+
+def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
+    s1, _, _ = run_cli(tmp_path / "a", "--save-model")
+    s2, _, _ = run_cli(tmp_path / "b", "--save-model")
+    p1 = open(os.path.join(s1["run_dir"], "model_seed1.msgpack"), "rb").read()
+    p2 = open(os.path.join(s2["run_dir"], "model_seed1.msgpack"), "rb").read()
+    assert p1 == p2
+    path = os.path.join(s1["run_dir"], "model_seed1.msgpack")
+    env = envs.make_env("point_mass")
+    args = hcrl.validate(parse(TINY), env)
+    template = hcrl.make_train(args, env).init(jax.random.PRNGKey(0)).params
+    loaded = hcrl.load_params(path, template)
+    raw = flax.serialization.msgpack_restore(p1)
+    assert jax.tree.structure(loaded) == jax.tree.structure(raw)
+    for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(raw)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not all(np.array_equal(np.asarray(a), np.asarray(b))  # training moved the parameters
+                   for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(template)))
+    ev, rows, _ = run_cli(tmp_path / "c", "--load-model", path, "--eval-only")
+    assert ev["status"] == "eval_only" and len(rows) == 1
+
+
+@pytest.mark.parametrize("argv,flag", [
+    (["--env", "nope"], "--env"),
+    (["--batch-size", "7"], "--batch-size"),
+    (["--algo", "crl", "--ablation", "stop_grad"], "--ablation"),
+    (["--load-model", "/no/such/file"], "--load-model"),
+    (["--eval-only"], "--eval-only"),
+    (["--discounting", "1.0"], "--discounting"),
+    (["--max-replay-size", "12"], "--max-replay-size"),
+])
+def test_bad_input_names_the_flag(tmp_path, argv, flag):
+    with pytest.raises(ValueError, match=flag):
+        hcrl.main(parse([*TINY, "--logdir", str(tmp_path), *argv]))
+
+
+def test_nan_stops_the_run_and_keeps_the_summary(tmp_path):
+    with pytest.raises(FloatingPointError, match="NaN in losses/"):
+        hcrl.main(parse([*TINY, "--logdir", str(tmp_path), "--critic-lr", "nan"]))
+    (run_dir,) = os.listdir(tmp_path)
+    summary = json.load(open(tmp_path / run_dir / "summary.json"))
+    assert summary["status"] == "nan" and summary["nan"]["env_steps"] > 0
+
+
+def test_cli_entry_point_reports_errors(tmp_path):
+    out = subprocess.run([sys.executable, os.path.join(HERE, "hcrl.py"), *TINY, "--logdir", str(tmp_path),
+                          "--batch-size", "5"], capture_output=True, text=True, cwd=HERE)
+    assert out.returncode == 2 and "--batch-size 5 must divide" in out.stderr
+
+
+def test_point_mass_learns(tmp_path):
+    """HCRL reaches a clear success rate on the analytic point mass in ~50k env steps."""
+    summary = hcrl.main(parse(["--env", "point_mass", "--num-envs", "16", "--batch-size", "49",
+                               "--total-env-steps", "50000", "--num-evals", "4", "--num-eval-envs", "64",
+                               "--logdir", str(tmp_path)]))
+    assert summary["final"]["success_rate"]["mean"] >= 0.6, summary["final"]
