@@ -7,13 +7,15 @@ Paper: "Hierarchical Contrastive Reinforcement Learning: learn representations m
 RL environments" (2025). Environments: JaxGCRL (Bortkiewicz et al., ICLR 2025), see envs.py.
 
     python hcrl.py --env ant --energy norm
+
+The TD baselines (--algo sac, sac_her, td3, td3_her) share the env glue, buffer, actor and
+evaluation; their own code is marked `# BASELINE sac/td3:` so a reader of HCRL can skip it.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -50,6 +52,8 @@ class Args:
     """the wandb project name"""
     wandb_entity: Optional[str] = None
     """the wandb entity (team)"""
+    capture_video: bool = False
+    """after every evaluation, save an image strip of one deterministic episode to `videos/`"""
     save_model: bool = False
     """save the parameters to `{logdir}/{run_name}/model.msgpack` after every evaluation"""
     load_model: Optional[str] = None
@@ -72,8 +76,9 @@ class Args:
     """evaluation episodes per evaluation (one per env)"""
 
     # Algorithm
-    algo: Literal["hcrl", "crl"] = "hcrl"
-    """hcrl (two stages, Eqs. 8-9) or crl (one stage, Eqs. 6-7)"""
+    algo: Literal["hcrl", "crl", "sac", "sac_her", "td3", "td3_her"] = "hcrl"
+    """hcrl (two stages, Eqs. 8-9), crl (one stage, Eqs. 6-7), or the TD baselines sac, td3 on the
+    sparse reward, with (_her) or without hindsight relabelling"""
     energy: Literal["norm", "l2", "dot", "cos", "auto"] = "auto"
     """energy f(x, y); auto = the paper's per-family choice (App. D.1: ant norm, pusher l2, arm dot)"""
     contrastive_loss: Literal["infonce", "infonce_bwd", "infonce_sym", "sigmoid"] = "infonce"
@@ -91,7 +96,7 @@ class Args:
     n_hidden: int = 2
     """hidden layers of every MLP"""
     layer_norm: bool = False
-    """LayerNorm after each hidden layer of the encoders (not the actor)"""
+    """LayerNorm after each hidden layer of the encoders and sac/td3 Q networks (not the actor)"""
     logsumexp_penalty: float = 0.1
     """c in c * mean_i (logsumexp_j L_ij)^2, added to every contrastive loss"""
     total_env_steps: int = 10_000_000
@@ -100,19 +105,51 @@ class Args:
     """evaluations (and training epochs) over the run"""
     batch_size: int = 256
     """minibatch size; also the number of in-batch negatives"""
-    unroll_length: int = 62
-    """env steps per env between update phases"""
-    discounting: float = 0.99
-    """gamma of the future-offset distribution P(k) ~ gamma^k"""
+    unroll_length: Optional[int] = None
+    """env steps per env between update phases; None = 62 (hcrl, crl: Table 1), 50 (sac, td3: JaxGCRL)"""
+    discounting: Optional[float] = None
+    """gamma of the future-offset distribution P(k) ~ gamma^k (and the TD discount of sac/td3);
+    None = 0.99 (hcrl, crl: Table 1), 0.9 (sac, td3: JaxGCRL)"""
     max_replay_size: int = 10_000
     """replay capacity in steps per env (a ring per env)"""
     min_replay_size: int = 1_000
     """steps per env collected before training"""
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
+    actor_lr: Optional[float] = None
+    """None = 3e-4 (hcrl, crl: Table 1; td3: JaxGCRL), 1e-4 (sac: JaxGCRL)"""
+    critic_lr: Optional[float] = None
+    """None = as --actor-lr"""
     alpha_lr: float = 3e-4
+    """temperature (hcrl, crl, sac): Table 1; JaxGCRL's SAC hard-codes 3e-4 too"""
     num_seeds: int = 1
     """independent seeds trained at once with vmap; results per seed and as mean/std"""
+
+    # Baselines (BASELINE sac/td3: unset = the JaxGCRL default of the chosen --algo)
+    tau: Optional[float] = None
+    """Polyak rate of the target networks (sac, td3); None = 0.005 (JaxGCRL)"""
+    policy_delay: Optional[int] = None
+    """td3: critic updates per actor and target update; None = 2 (JaxGCRL, TD3 paper)"""
+    exploration_noise: Optional[float] = None
+    """td3: std of the Gaussian action noise when collecting; None = 0.4 (JaxGCRL)"""
+    smoothing_noise: Optional[float] = None
+    """td3: std of the target-policy smoothing noise; None = 0.2 (JaxGCRL, TD3 paper)"""
+    noise_clip: Optional[float] = None
+    """td3: both noises are clipped to +-noise_clip; None = 0.5 (JaxGCRL, TD3 paper)"""
+    her_ratio: Optional[float] = None
+    """sac_her, td3_her: fraction of sampled transitions relabelled with a future achieved goal
+    of their episode; None = 0.5 (about JaxGCRL's relabelled share; HER's k=4 'future' is 0.8)"""
+
+
+# BASELINE sac/td3: per-algo defaults, applied in validate to the flags left unset
+ALGO_DEFAULTS = {
+    "hcrl": dict(unroll_length=62, discounting=0.99, actor_lr=3e-4, critic_lr=3e-4),  # paper Table 1
+    "sac": dict(unroll_length=50, discounting=0.9, actor_lr=1e-4, critic_lr=1e-4, tau=0.005),  # ALGOS 6.1
+    "td3": dict(unroll_length=50, discounting=0.9, actor_lr=3e-4, critic_lr=3e-4, tau=0.005, policy_delay=2,
+                exploration_noise=0.4, smoothing_noise=0.2, noise_clip=0.5),  # ALGOS 6.3
+}
+ALGO_DEFAULTS["crl"] = ALGO_DEFAULTS["hcrl"]
+ALGO_DEFAULTS["sac_her"] = dict(ALGO_DEFAULTS["sac"], her_ratio=0.5)
+ALGO_DEFAULTS["td3_her"] = dict(ALGO_DEFAULTS["td3"], her_ratio=0.5)
+BASELINES = ("sac", "sac_her", "td3", "td3_her")
 
 
 def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
@@ -120,6 +157,32 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     ep_len = args.episode_length or env.episode_length
     args = dataclasses.replace(args, episode_length=ep_len)
     errors = []
+    # BASELINE sac/td3: refuse flags the chosen algo never reads, then fill the unset ones
+    flag = lambda name: "--" + name.replace("_", "-")  # noqa: E731
+    defaults = ALGO_DEFAULTS[args.algo]
+    for name in ("tau", "policy_delay", "exploration_noise", "smoothing_noise", "noise_clip", "her_ratio"):
+        if getattr(args, name) is not None and name not in defaults:
+            errors.append(f"{flag(name)} {getattr(args, name)} is not used by --algo {args.algo}")
+    if args.algo in BASELINES:
+        unread = {n: "a contrastive (hcrl/crl) flag" for n in ["ablation", "goal_sampling", "energy",
+                  "contrastive_loss", "logsumexp_penalty", "intermediate_dim", "repr_dim"]}
+        if args.algo.startswith("td3"):
+            unread["alpha_lr"] = "an entropy-temperature flag"
+        for name, what in unread.items():
+            if getattr(args, name) != Args.__dataclass_fields__[name].default:
+                errors.append(f"{flag(name)} {getattr(args, name)} is {what}; --algo {args.algo} does not use it")
+    args = dataclasses.replace(args, **{k: v for k, v in defaults.items() if getattr(args, k) is None})
+    if args.algo in BASELINES:
+        if not 0.0 < args.tau <= 1.0:
+            errors.append(f"--tau {args.tau} must be in (0, 1]")
+        if args.her_ratio is not None and not 0.0 <= args.her_ratio <= 1.0:
+            errors.append(f"--her-ratio {args.her_ratio} must be in [0, 1]")
+        if args.algo.startswith("td3"):
+            if args.policy_delay < 1:
+                errors.append(f"--policy-delay {args.policy_delay} must be at least 1")
+            for name in ("exploration_noise", "smoothing_noise", "noise_clip"):
+                if getattr(args, name) < 0:
+                    errors.append(f"{flag(name)} {getattr(args, name)} must be >= 0")
     positive = ["num_envs", "num_eval_envs", "batch_size", "unroll_length", "num_evals", "num_seeds",
                 "total_env_steps", "intermediate_dim", "repr_dim", "hidden_dim", "max_replay_size"]
     for name in positive:
@@ -376,7 +439,7 @@ def sample_future_indices(buf: Buffer, key, batch_size: int, gamma: float):
         return jnp.where(same, mid, lo), jnp.where(same, hi, mid - 1)
 
     lo, _ = jax.lax.fori_loop(0, int(math.ceil(math.log2(cap))) + 1, bisect,
-                              (t + 1, jnp.full_like(t, buf.size - 1)))
+                              (t + 1, jnp.full_like(t, buf.size - 1)), unroll=True)
     k = truncated_geometric(k_off, gamma, lo - t)
     return env_idx, buffer_row(buf, t), buffer_row(buf, t + k)
 
@@ -408,13 +471,15 @@ class Nets(NamedTuple):
     phi1: MLP  # R^intermediate -> R^repr
     phi2: MLP  # g -> R^repr                (CRL: phi(g))
     actor: Actor
+    q: Optional[MLP] = None  # BASELINE sac/td3: Q(o, a) -> R, one module for both twins q1, q2
 
 
 def make_nets(args: Args, action_dim: int) -> Nets:
     enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm)
     first = args.intermediate_dim if args.algo == "hcrl" else args.repr_dim
     return Nets(MLP(first, **enc), MLP(args.intermediate_dim, **enc), MLP(args.repr_dim, **enc),
-                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden))
+                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden),
+                MLP(1, **enc) if args.algo in BASELINES else None)
 
 
 def sa(s, a):
@@ -484,6 +549,105 @@ def alpha_loss(log_alpha, log_prob, target_entropy):
 
 
 # =========================================================================================
+# BASELINE sac/td3: sparse reward, HER relabelling, TD targets and losses (SAC, TD3)
+# =========================================================================================
+def sparse_reward(achieved, goal, thresh):
+    """r = 1[||achieved - goal|| < thresh], the env's success test; `achieved` is of the NEXT state."""
+    return (jnp.linalg.norm(achieved - goal, axis=-1) < thresh).astype(jnp.float32)
+
+
+class TDBatch(NamedTuple):
+    obs: jax.Array  # concat(s_t, g): g the commanded goal or, relabelled, a future achieved goal
+    action: jax.Array
+    reward: jax.Array  # sparse_reward(achieved goal of s_{t+1}, g)
+    next_obs: jax.Array  # concat(s_{t+1}, g), s_{t+1} before any auto-reset
+    terminated: jax.Array  # 1.0: no bootstrap; a time-limit truncation still bootstraps
+    relabelled: jax.Array  # bool: g came from HER
+
+
+def sample_td_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int, goal_indices,
+                    thresh: float, her_ratio: float) -> TDBatch:
+    """Transitions uniform over every stored step (episode ends included). With HER, a her_ratio
+    fraction is drawn instead by HCRL's sampler (sample_future_indices: a t with a later stored
+    step in its episode, t' = t + k, k truncated geometric) and takes g = achieved goal of s_{t'}."""
+    gi = jnp.asarray(goal_indices)
+    k_env, k_t, k_her, k_mask = jax.random.split(key, 4)
+    env_idx = jax.random.randint(k_env, (batch_size,), 0, buf.data["ep"].shape[1])
+    row = buffer_row(buf, jax.random.randint(k_t, (batch_size,), 0, buf.size))
+    row_f, relabel = row, jnp.zeros(batch_size, bool)
+    if her_ratio > 0:
+        env_h, row_h, row_f = sample_future_indices(buf, k_her, batch_size, gamma)
+        relabel = jax.random.uniform(k_mask, (batch_size,)) < her_ratio
+        env_idx, row = jnp.where(relabel, env_h, env_idx), jnp.where(relabel, row_h, row)
+    obs = buf.data["obs"][row, env_idx]
+    g = jnp.where(relabel[:, None], buf.data["obs"][row_f, env_idx][:, gi], obs[:, state_dim:])
+    s_next = buf.data["next_obs"][row, env_idx][:, :state_dim]
+    return TDBatch(obs=jnp.concatenate([obs[:, :state_dim], g], -1), action=buf.data["action"][row, env_idx],
+                   reward=sparse_reward(s_next[:, gi], g, thresh), next_obs=jnp.concatenate([s_next, g], -1),
+                   terminated=buf.data["terminated"][row, env_idx].astype(jnp.float32), relabelled=relabel)
+
+
+def td_target(reward, terminated, gamma, next_value):
+    """y = r + gamma (1 - terminated) V(s'): terminated stops the bootstrap, truncated does not."""
+    return reward + gamma * (1.0 - terminated) * next_value
+
+
+def twin_q(critic, nets: Nets, obs, a):
+    x = sa(obs, a)
+    return nets.q.apply(critic["q1"], x)[..., 0], nets.q.apply(critic["q2"], x)[..., 0]
+
+
+def sac_target(params, nets: Nets, b: TDBatch, gamma, key):
+    """V(s') = min_k Qbar_k(s', a') - alpha log pi(a'|s'), a' ~ pi(.|s') (target critics, online actor)."""
+    mean, log_std = nets.actor.apply(params["actor"], b.next_obs)
+    a_next, log_prob = sample_action(mean, log_std, key)
+    q1, q2 = twin_q(params["target"]["critic"], nets, b.next_obs, a_next)
+    v = jnp.minimum(q1, q2) - jnp.exp(params["log_alpha"]) * log_prob
+    return jax.lax.stop_gradient(td_target(b.reward, b.terminated, gamma, v))
+
+
+def td3_target(params, nets: Nets, b: TDBatch, gamma, key, smoothing, clip):
+    """V(s') = min_k Qbar_k(s', a'), a' = clip(mubar(s') + clip(smoothing N, +-clip), +-1)."""
+    mean, _ = nets.actor.apply(params["target"]["actor"], b.next_obs)
+    noise = jnp.clip(smoothing * jax.random.normal(key, mean.shape), -clip, clip)
+    a_next = jnp.clip(jnp.tanh(mean) + noise, -1.0, 1.0)
+    q1, q2 = twin_q(params["target"]["critic"], nets, b.next_obs, a_next)
+    return jax.lax.stop_gradient(td_target(b.reward, b.terminated, gamma, jnp.minimum(q1, q2)))
+
+
+def q_loss(critic, nets: Nets, b: TDBatch, y):
+    """0.5 sum_k mean_i (Q_k(o_i, a_i) - y_i)^2; no truncation mask (a truncated step has its real s')."""
+    q1, q2 = twin_q(critic, nets, b.obs, b.action)
+    return 0.5 * (jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)), jnp.mean(q1)
+
+
+def sac_actor_loss(actor_params, critic, log_alpha, nets: Nets, obs, key):
+    """mean_i [alpha log pi(a_i|o_i) - min_k Q_k(o_i, a_i)], a_i ~ pi reparameterised."""
+    mean, log_std = nets.actor.apply(actor_params, obs)
+    a, log_prob = sample_action(mean, log_std, key)
+    q1, q2 = twin_q(jax.lax.stop_gradient(critic), nets, obs, a)
+    return jnp.mean(jnp.exp(log_alpha) * log_prob - jnp.minimum(q1, q2)), log_prob
+
+
+def td3_actor_loss(actor_params, critic, nets: Nets, obs):
+    """-mean_i Q_1(o_i, mu(o_i)), mu = tanh(mean): the deterministic policy."""
+    mean, _ = nets.actor.apply(actor_params, obs)
+    q1, _ = twin_q(jax.lax.stop_gradient(critic), nets, obs, jnp.tanh(mean))
+    return -jnp.mean(q1)
+
+
+def soft_update(target, online, tau):
+    """Polyak: target <- (1 - tau) target + tau online (the TD3 actor too; JaxGCRL mixed online ones)."""
+    return jax.tree.map(lambda t, o: (1 - tau) * t + tau * o, target, online)
+
+
+def td3_explore(mean, key, noise, clip):
+    """a = clip(tanh(mean) + clip(noise N, +-clip), +-1), stored clipped (JaxGCRL stored it unclipped)."""
+    eps = jnp.clip(noise * jax.random.normal(key, mean.shape), -clip, clip)
+    return jnp.clip(jnp.tanh(mean) + eps, -1.0, 1.0)
+
+
+# =========================================================================================
 # TRAIN STEP
 # =========================================================================================
 class TrainState(NamedTuple):
@@ -499,7 +663,8 @@ class Train(NamedTuple):
 
     init: Any  # key -> TrainState
     prefill: Any  # (TrainState, num_unrolls) -> TrainState
-    update: Any  # (buffer, (params, opt), key) -> ((params, opt), metrics): one minibatch, all stages
+    update: Any  # ((params, opt), (Batch, key)) -> ((params, opt), metrics): one minibatch, all stages
+    # (BASELINE sac/td3: a TDBatch instead of a Batch)
     train_epoch: Any  # (TrainState, num_steps) -> (TrainState, metrics per training step)
     evaluate: Any  # (actor_params, key) -> eval metrics
     nets: Nets
@@ -531,9 +696,23 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
                "alpha": adam["alpha"].init(params["log_alpha"])}
         if args.algo == "hcrl":
             opt["stage2"] = adam["critic"].init(critic)
+        if args.algo in BASELINES:  # BASELINE sac/td3: twin Q(o, a) and target copies, no encoders
+            k_q1, k_q2 = jax.random.split(k_psi1)
+            x = jnp.zeros((1, state_dim + goal_dim + env.action_size))
+            critic = {"q1": nets.q.init(k_q1, x), "q2": nets.q.init(k_q2, x)}
+            params = {"critic": critic, "actor": params["actor"], "target": {"critic": critic}}
+            opt = {"critic": adam["critic"].init(critic), "actor": opt["actor"], "alpha": opt["alpha"]}
+            if args.algo.startswith("sac"):
+                params["log_alpha"] = jnp.zeros(())
+            else:  # td3: a target actor, and the update count that paces the delayed actor updates
+                params["target"]["actor"] = params["actor"]
+                opt["step"] = jnp.zeros((), jnp.int32)
+                del opt["alpha"]
         env_state = env_reset(env, k_env, args.num_envs)
         template = {"obs": env_state.inner.obs[0], "action": jnp.zeros(env.action_size),
                     "ep": env_state.ep[0]}
+        if args.algo in BASELINES:  # BASELINE sac/td3: the TD target needs s_{t+1} and termination
+            template.update(next_obs=env_state.inner.obs[0], terminated=jnp.zeros((), bool))
         template = jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_envs,) + x.shape), template)
         return TrainState(params, opt, buffer_init(args.max_replay_size, template), env_state, key)
 
@@ -544,23 +723,26 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             key, k_act, k_reset = jax.random.split(key, 3)
             mean, log_std = nets.actor.apply(ts.params["actor"], env_state.inner.obs)
             action, _ = sample_action(mean, log_std, k_act)
+            if args.algo.startswith("td3"):  # BASELINE sac/td3: deterministic policy + Gaussian noise
+                action = td3_explore(mean, k_act, args.exploration_noise, args.noise_clip)
             env_state, tr = env_step(env, args.episode_length, env_state, action, k_reset)
             return (env_state, key), tr
 
         key, k_roll = jax.random.split(ts.key)
         (env_state, _), trs = jax.lax.scan(one_step, (ts.env, k_roll), None, args.unroll_length)
-        buffer = buffer_insert(ts.buffer, {"obs": trs.obs, "action": trs.action, "ep": trs.ep})
+        rows = {"obs": trs.obs, "action": trs.action, "ep": trs.ep}
+        if args.algo in BASELINES:  # BASELINE sac/td3
+            rows.update(next_obs=trs.next_obs, terminated=trs.terminated)
+        buffer = buffer_insert(ts.buffer, rows)
         return ts._replace(buffer=buffer, env=env_state, key=key), trs
 
     def prefill(ts: TrainState, num_unrolls: int) -> TrainState:
         return jax.lax.scan(lambda ts, _: (collect(ts)[0], None), ts, None, num_unrolls)[0]
 
-    def update(buffer: Buffer, carry, key):
-        params, opt = carry
+    def update(carry, batch_and_key):
+        """One minibatch: stage 1, stage 2, actor, alpha (Algorithm 1's order)."""
+        (params, opt), (b, k_actor) = carry, batch_and_key
         opt = dict(opt)
-        k_batch, k_actor = jax.random.split(key)
-        # SAMPLE FUTURE STATES AND GOALS
-        b = sample_batch(buffer, k_batch, args.batch_size, args.discounting, state_dim, env.goal_indices)
         critic, metrics = params["critic"], {}
 
         def step(loss_fn, opt_name, critic):
@@ -596,16 +778,78 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
 
     def training_step(ts: TrainState, _):
         ts, _ = collect(ts)
-        key, k_upd = jax.random.split(ts.key)
+        key, k_batch, k_actor = jax.random.split(ts.key, 3)
+        # SAMPLE FUTURE STATES AND GOALS: every minibatch of this step at once (one sampler
+        # launch instead of one per update), then scan over the minibatches
+        n = updates_per_step * args.batch_size
+        b = sample_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices)
+        b = jax.tree.map(lambda x: x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), b)
         (params, opt), metrics = jax.lax.scan(
-            functools.partial(update, ts.buffer), (ts.params, ts.opt), jax.random.split(k_upd, updates_per_step))
+            update, (ts.params, ts.opt), (b, jax.random.split(k_actor, updates_per_step)))
+        ts = ts._replace(params=params, opt=opt, key=key)
+        return ts, jax.tree.map(jnp.mean, metrics)
+
+    # BASELINE sac/td3: the update and training step of SAC and TD3 (+ HER)
+    def baseline_update(carry, batch_and_key):
+        """One minibatch. SAC: critic, actor, alpha (HCRL's order), then the target critics.
+        TD3: critic; every policy_delay-th update also the actor, then both targets."""
+        (params, opt), (b, key) = carry, batch_and_key
+        opt = dict(opt)
+        k_target, k_actor = jax.random.split(key)
+        sac = args.algo.startswith("sac")
+        if sac:
+            y = sac_target(params, nets, b, args.discounting, k_target)
+        else:
+            y = td3_target(params, nets, b, args.discounting, k_target, args.smoothing_noise, args.noise_clip)
+        (c_loss, q_mean), grads = jax.value_and_grad(q_loss, has_aux=True)(params["critic"], nets, b, y)
+        upd, opt["critic"] = adam["critic"].update(grads, opt["critic"])
+        critic = optax.apply_updates(params["critic"], upd)
+        metrics = {"critic_loss": c_loss, "q": q_mean, "reward": jnp.mean(b.reward)}
+        if sac:
+            (a_loss, log_prob), grads = jax.value_and_grad(sac_actor_loss, has_aux=True)(
+                params["actor"], critic, params["log_alpha"], nets, b.obs, k_actor)
+            upd, opt["actor"] = adam["actor"].update(grads, opt["actor"])
+            actor = optax.apply_updates(params["actor"], upd)
+            al_loss, grads = jax.value_and_grad(alpha_loss)(params["log_alpha"], log_prob, target_entropy)
+            upd, opt["alpha"] = adam["alpha"].update(grads, opt["alpha"])
+            log_alpha = optax.apply_updates(params["log_alpha"], upd)
+            target = {"critic": soft_update(params["target"]["critic"], critic, args.tau)}
+            params = {"critic": critic, "actor": actor, "log_alpha": log_alpha, "target": target}
+            metrics.update({"actor_loss": a_loss, "alpha_loss": al_loss, "entropy": -jnp.mean(log_prob),
+                            "alpha": jnp.exp(log_alpha)})
+        else:
+            a_loss, grads = jax.value_and_grad(td3_actor_loss)(params["actor"], critic, nets, b.obs)
+            upd, opt_actor = adam["actor"].update(grads, opt["actor"])
+            actor = optax.apply_updates(params["actor"], upd)
+            target = {"critic": soft_update(params["target"]["critic"], critic, args.tau),
+                      "actor": soft_update(params["target"]["actor"], actor, args.tau)}
+            opt["step"] = opt["step"] + 1
+            delayed = opt["step"] % args.policy_delay == 0  # a select, not a cond: it vmaps over seeds
+            actor, opt["actor"], target = jax.tree.map(
+                lambda new, old: jnp.where(delayed, new, old),
+                (actor, opt_actor, target), (params["actor"], opt["actor"], params["target"]))
+            params = {"critic": critic, "actor": actor, "target": target}
+            metrics["actor_loss"] = a_loss
+        return (params, opt), metrics
+
+    def baseline_training_step(ts: TrainState, _):
+        ts, _ = collect(ts)
+        key, k_batch, k_upd = jax.random.split(ts.key, 3)
+        # SAMPLE TRANSITIONS (HER: relabel a her_ratio fraction), all minibatches of the step at once
+        n = updates_per_step * args.batch_size
+        b = sample_td_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices,
+                            env.goal_reach_thresh, args.her_ratio or 0.0)
+        b = jax.tree.map(lambda x: x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), b)
+        (params, opt), metrics = jax.lax.scan(
+            baseline_update, (ts.params, ts.opt), (b, jax.random.split(k_upd, updates_per_step)))
         ts = ts._replace(params=params, opt=opt, key=key)
         return ts, jax.tree.map(jnp.mean, metrics)
 
     def train_epoch(ts: TrainState, num_steps: int):
         """One jitted epoch: num_steps x (collect an unroll, then updates_per_step updates).
         Metrics come back per training step, so a NaN can be traced to its step."""
-        return jax.lax.scan(training_step, ts, None, num_steps)
+        step_fn = baseline_training_step if args.algo in BASELINES else training_step  # BASELINE sac/td3
+        return jax.lax.scan(step_fn, ts, None, num_steps)
 
     # EVAL
     def evaluate(actor_params, key):
@@ -628,7 +872,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         return {"success_rate": reached.mean(), "time_near_goal": near.mean(),
                 "final_dist": final_dist.mean(), "episode_length": length.mean()}
 
-    return Train(init, prefill, update, train_epoch, evaluate, nets, updates_per_step)
+    update_fn = baseline_update if args.algo in BASELINES else update  # BASELINE sac/td3
+    return Train(init, prefill, update_fn, train_epoch, evaluate, nets, updates_per_step)
 
 
 # =========================================================================================
@@ -644,6 +889,22 @@ def run_plan(args: Args) -> Dict[str, int]:
     return {"prefill_unrolls": prefill_unrolls, "steps_per_epoch": steps_per_epoch,
             "env_steps_per_epoch": steps_per_epoch * per_unroll,
             "prefill_env_steps": prefill_unrolls * per_unroll, "total_env_steps": total}
+
+
+def record_video(env, nets: Nets, actor_params, key, length: int, path: str) -> bool:
+    """One deterministic episode of one env, rendered to a PNG strip; False (with a message)
+    when this machine has no OpenGL for MuJoCo's renderer."""
+    def one_step(state, _):
+        mean, _ = nets.actor.apply(actor_params, state.obs)
+        return env.step(state, jnp.tanh(mean)), state
+
+    _, states = jax.jit(lambda k: jax.lax.scan(one_step, env.reset(k), None, length))(key)
+    try:
+        envs_lib.save_png(envs_lib.render(env, jax.device_get(states)), path)
+    except RuntimeError as e:
+        print(f"--capture-video: skipped, {e}", file=sys.stderr, flush=True)
+        return False
+    return True
 
 
 def save_params(path: str, params) -> None:
@@ -665,10 +926,12 @@ def versions() -> Dict[str, str]:
            "optax": optax.__version__, "brax": brax.__version__, "mujoco": mujoco.__version__,
            "device": str(jax.devices()[0].device_kind)}
     try:
-        out["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                           cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                           cwd=os.path.dirname(os.path.abspath(__file__)))
+        commit = r.stdout.strip()
+        out["git_commit"] = commit if r.returncode == 0 and len(commit) == 40 else "unknown"
     except OSError:
-        out["git_commit"] = ""
+        out["git_commit"] = "unknown"
     return out
 
 
@@ -720,7 +983,7 @@ class Logger:
 def main(args: Args) -> Dict[str, Any]:
     env = envs_lib.make_env(args.env, backend=args.backend)
     args = validate(args, env)
-    if args.energy == "auto":
+    if args.energy == "auto" and args.algo not in BASELINES:
         args = dataclasses.replace(args, energy=env.energy)
     plan = run_plan(args)
     run_name = f"{args.env}__{args.exp_name}__{args.algo}__{args.seed}__{int(time.time())}"
@@ -828,6 +1091,11 @@ def main(args: Args) -> Dict[str, Any]:
                   f"elapsed {fmt_time(elapsed)} | ETA {fmt_time(eta)}", flush=True)
             if args.save_model:
                 save_params(os.path.join(run_dir, "model.msgpack"), jax.tree.map(lambda x: x[0], ts.params))
+            if args.capture_video:  # the first seed's policy
+                os.makedirs(os.path.join(run_dir, "videos"), exist_ok=True)
+                record_video(env, train.nets, jax.tree.map(lambda x: x[0], ts.params["actor"]),
+                             jax.random.fold_in(k_eval[0], 10_000 + epoch), args.episode_length,
+                             os.path.join(run_dir, "videos", f"step_{env_steps}.png"))
             write_summary()
 
         total_s = time.time() - start

@@ -35,6 +35,8 @@ TINY = ["--env", "point_mass", "--num-envs", "4", "--episode-length", "10", "--b
         "--unroll-length", "5", "--min-replay-size", "10", "--max-replay-size", "40",
         "--num-eval-envs", "4", "--hidden-dim", "16", "--intermediate-dim", "8", "--repr-dim", "4",
         "--total-env-steps", "400", "--num-evals", "2"]
+TINY_TD = [a for i, a in enumerate(TINY)  # the baselines refuse the contrastive dims
+           if not {a, TINY[i - 1]} & {"--intermediate-dim", "--repr-dim"}]
 fast = settings(max_examples=25, deadline=None)
 
 
@@ -188,7 +190,8 @@ def test_full_update_moves_what_each_stage_reaches(algo_args):
     so psi2 moves only through stage 1; under stop_grad psi1 moves only through stage 1 too."""
     args, train, ts, _ = nets_and_batch(algo_args)
     ts = filled_buffer(train, ts)
-    (params, _), metrics = train.update(ts.buffer, (ts.params, ts.opt), jax.random.PRNGKey(5))
+    b = hcrl.sample_batch(ts.buffer, jax.random.PRNGKey(4), 12, 0.99, 4, (0, 1))
+    (params, _), metrics = train.update((ts.params, ts.opt), (b, jax.random.PRNGKey(5)))
     assert all(np.isfinite(float(v)) for v in metrics.values())
     changed = lambda a, b: any(bool(jnp.any(x != y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
     for name in params["critic"]:
@@ -301,10 +304,15 @@ def env_probe():
                 k_reset, k_act = jax.random.split(key)
                 s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
                 acts = jax.random.uniform(k_act, (steps, n, env.action_size), minval=-1, maxval=1)
-                last, obs = jax.lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), jax.vmap(env.step)(s, a).obs), s0, acts)
+                def one(s, a):
+                    s = jax.vmap(env.step)(s, a)
+                    return s, s.obs
+
+                _, obs = jax.lax.scan(one, s0, acts)
                 ach = env.achieved_goal(s0.obs)
-                on = jax.vmap(env.with_goal)(s0, ach)
-                off = jax.vmap(env.with_goal)(s0, ach + 10 * env.goal_reach_thresh + 1.0)
+                both = jax.tree.map(lambda x: jnp.concatenate([x, x]), s0)  # one vmap: one compile
+                moved = jax.vmap(env.with_goal)(both, jnp.concatenate([ach, ach + 10 * env.goal_reach_thresh + 1.0]))
+                on, off = (jax.tree.map(lambda x: x[sl], moved) for sl in (slice(0, n), slice(n, 2 * n)))
                 return s0, obs, on, off
 
             cache[name] = (env, jax.jit(f))
@@ -322,7 +330,8 @@ def test_env_invariants(name, env_probe):
     assert max(env.goal_indices) < env.state_dim
     assert np.all(np.isfinite(np.asarray(obs))) and np.all(np.isfinite(np.asarray(s0.obs)))
     goals = np.asarray(s0.obs[:, env.state_dim:])
-    assert np.abs(goals[0] - goals[1]).max() > 1e-3 or np.abs(goals[0] - goals[2]).max() > 1e-3, "goal must vary across resets"
+    if env.goal_varies:
+        assert np.abs(goals[0] - goals[1]).max() > 1e-3 or np.abs(goals[0] - goals[2]).max() > 1e-3, "goal must vary"
     np.testing.assert_allclose(np.asarray(on.obs[:, env.state_dim:]), np.asarray(env.achieved_goal(s0.obs)), atol=1e-4)
     assert np.all(np.asarray(on.metrics["success"]) == 1.0)
     assert np.all(np.asarray(off.metrics["success"]) == 0.0)
@@ -339,6 +348,25 @@ def test_env_invariants(name, env_probe):
 def test_unknown_env_lists_valid_names():
     with pytest.raises(ValueError, match="point_mass"):
         envs.make_env("no_such_env")
+
+
+def test_render_ant_frames(env_probe):
+    """MuJoCo's headless renderer draws the task (skipped where this machine has no OpenGL)."""
+    env, f = env_probe("ant")
+    s0 = f(jax.random.PRNGKey(0))[0]  # 3 reset states, rendered as a 3-frame sequence
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        frames = envs.render(env, s0, width=64, height=48)
+    except RuntimeError as e:
+        pytest.skip(str(e))
+    assert frames.shape == (3, 48, 64, 3) and frames.dtype == np.uint8
+    assert frames.std() > 10  # not a blank image
+
+
+def test_capture_video_writes_a_png(tmp_path):
+    summary, _, _ = run_cli(tmp_path, "--capture-video")
+    pngs = sorted(os.listdir(os.path.join(summary["run_dir"], "videos")))
+    assert len(pngs) == 2 and all(open(os.path.join(summary["run_dir"], "videos", p), "rb").read(8) == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
 def test_auto_reset_draws_new_goals():
@@ -361,7 +389,8 @@ def test_auto_reset_draws_new_goals():
 # Tiny end-to-end runs through the CLI
 # ---------------------------------------------------------------------------------------
 def run_cli(tmp_path, *extra):
-    summary = hcrl.main(parse([*TINY, "--logdir", str(tmp_path), *extra]))
+    base = TINY_TD if any(a in hcrl.BASELINES for a in extra) else TINY  # baselines refuse HCRL dims
+    summary = hcrl.main(parse([*base, "--logdir", str(tmp_path), *extra]))
     rows = list(csv.DictReader(open(os.path.join(summary["run_dir"], "progress.csv"))))
     on_disk = json.load(open(os.path.join(summary["run_dir"], "summary.json")))
     return summary, rows, on_disk
@@ -370,6 +399,7 @@ def run_cli(tmp_path, *extra):
 @pytest.mark.parametrize("extra", [
     [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed"],
     ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"],
+    ["--algo", "sac"], ["--algo", "sac_her"], ["--algo", "td3"], ["--algo", "td3_her"],
 ])
 def test_end_to_end_outputs(tmp_path, extra):
     summary, rows, on_disk = run_cli(tmp_path, *extra)
@@ -420,6 +450,14 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--eval-only"], "--eval-only"),
     (["--discounting", "1.0"], "--discounting"),
     (["--max-replay-size", "12"], "--max-replay-size"),
+    (["--algo", "sac"], "--intermediate-dim 8 is a contrastive"),  # TINY sets it
+    (["--algo", "sac", "--ablation", "stop_grad"], "--ablation"),
+    (["--algo", "td3_her", "--goal-sampling", "fixed"], "--goal-sampling"),
+    (["--algo", "sac_her", "--energy", "dot"], "--energy"),
+    (["--algo", "td3", "--her-ratio", "0.5"], "--her-ratio"),
+    (["--algo", "sac", "--policy-delay", "3"], "--policy-delay"),
+    (["--tau", "0.1"], "--tau"),
+    (["--algo", "sac_her", "--her-ratio", "1.5"], "--her-ratio"),
 ])
 def test_bad_input_names_the_flag(tmp_path, argv, flag):
     with pytest.raises(ValueError, match=flag):
@@ -446,3 +484,192 @@ def test_point_mass_learns(tmp_path):
                                "--total-env-steps", "50000", "--num-evals", "4", "--num-eval-envs", "64",
                                "--logdir", str(tmp_path)]))
     assert summary["final"]["success_rate"]["mean"] >= 0.6, summary["final"]
+
+
+# ---------------------------------------------------------------------------------------
+# BASELINE sac/td3: TD targets, HER relabelling, target networks, learning
+# ---------------------------------------------------------------------------------------
+
+
+def np_mlp(p, x):
+    """Numpy forward of hcrl.MLP (no LayerNorm): Dense, swish, ..., Dense."""
+    p = p["params"] if "params" in p else p
+    layers = [p[f"Dense_{i}"] for i in range(len(p))]
+    for layer in layers[:-1]:
+        x = x @ np.asarray(layer["kernel"]) + np.asarray(layer["bias"])
+        x = x / (1 + np.exp(-x))
+    return x @ np.asarray(layers[-1]["kernel"]) + np.asarray(layers[-1]["bias"])
+
+
+def np_actor(p, obs):
+    mean, raw = np.split(np_mlp(p["params"]["MLP_0"], obs), 2, axis=-1)
+    return mean, hcrl.LOG_STD_MIN + 0.5 * (hcrl.LOG_STD_MAX - hcrl.LOG_STD_MIN) * (np.tanh(raw) + 1)
+
+
+def np_min_q(critic, obs, a):
+    x = np.concatenate([obs, a], -1)
+    return np.minimum(np_mlp(critic["q1"], x)[:, 0], np_mlp(critic["q2"], x)[:, 0])
+
+
+def td_setup(algo, extra=()):
+    env = envs.make_env("point_mass")
+    args = hcrl.validate(parse([*TINY_TD, "--algo", algo, *extra]), env)
+    train = hcrl.make_train(args, env)
+    return env, args, train, train.init(jax.random.PRNGKey(0))
+
+
+def perturbed(tree, seed):
+    leaves, treedef = jax.tree.flatten(tree)
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(leaves))
+    return jax.tree.unflatten(treedef, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_td_target_matches_numpy(algo):
+    """y = r + gamma (1 - terminated) V(s') against a numpy forward pass. Rows: 0 terminated (no
+    bootstrap), 1 truncated (a time limit: bootstraps like an ordinary step), 2-5 ordinary.
+    Target critics (and TD3's target actor) are moved off the online ones, so using the wrong
+    network would show."""
+    env, args, train, ts = td_setup(algo)
+    params = dict(ts.params, target=perturbed(ts.params["target"], 1))
+    if algo == "sac":
+        params["log_alpha"] = jnp.asarray(0.4)
+    rng = np.random.default_rng(0)
+    n = 6
+    terminated = np.array([1, 0, 0, 0, 1, 0], np.float32)
+    truncated = np.array([0, 1, 0, 0, 0, 1], np.float32)  # kept apart from terminated: not read
+    b = hcrl.TDBatch(obs=jnp.asarray(rng.normal(size=(n, 6)), jnp.float32), action=jnp.zeros((n, 2)),
+                     reward=jnp.asarray([1, 0, 1, 0, 0, 1], jnp.float32),
+                     next_obs=jnp.asarray(rng.normal(size=(n, 6)), jnp.float32),
+                     terminated=jnp.asarray(terminated), relabelled=jnp.zeros(n, bool))
+    key = jax.random.PRNGKey(7)
+    nxt, r = np.asarray(b.next_obs, np.float64), np.asarray(b.reward)
+    if algo == "sac":
+        y = hcrl.sac_target(params, train.nets, b, args.discounting, key)
+        mean, log_std = np_actor(params["actor"], nxt)  # the online actor
+        eps = np.asarray(jax.random.normal(key, mean.shape))
+        a = np.tanh(mean + np.exp(log_std) * eps)
+        log_prob = (-0.5 * eps**2 - log_std - 0.5 * np.log(2 * np.pi) - np.log(1 - a**2 + 1e-6)).sum(-1)
+        v = np_min_q(params["target"]["critic"], nxt, a) - np.exp(0.4) * log_prob
+    else:
+        y = hcrl.td3_target(params, train.nets, b, args.discounting, key, args.smoothing_noise, args.noise_clip)
+        mean, _ = np_actor(params["target"]["actor"], nxt)
+        noise = np.clip(0.2 * np.asarray(jax.random.normal(key, mean.shape)), -0.5, 0.5)
+        v = np_min_q(params["target"]["critic"], nxt, np.clip(np.tanh(mean) + noise, -1, 1))
+    ref = r + 0.9 * (1 - terminated) * v
+    np.testing.assert_allclose(np.asarray(y), ref, rtol=1e-4, atol=1e-4)
+    assert np.asarray(y)[0] == 1.0 and np.asarray(y)[4] == 0.0  # terminated: the reward alone
+    done = np.maximum(terminated, truncated)  # JaxGCRL TD3 treats a time limit as terminal: differs
+    assert np.abs(r + 0.9 * (1 - done) * v - np.asarray(y))[[1, 5]].min() > 1e-3
+
+
+def td_buffer(num_envs=3, steps=90, cap=60, seed=0):
+    """State (time, episode id), commanded goal (-50 - ep, 50): obs = (t, ep, gx, gy); next_obs
+    holds s_{t+1} = (t + 1, ep) even at an episode's end; some episode ends are terminations."""
+    rng = np.random.default_rng(seed)
+    ep = np.zeros((steps, num_envs), np.int32)
+    term = np.zeros((steps, num_envs), bool)
+    for e in range(num_envs):
+        t, i = 0, 0
+        while t < steps:
+            k = int(rng.integers(1, 15))
+            ep[t:t + k, e] = i
+            term[min(t + k, steps) - 1, e] = rng.random() < 0.5
+            t, i = t + k, i + 1
+    time = np.broadcast_to(np.arange(steps, dtype=np.float32)[:, None], (steps, num_envs))
+    goal = np.stack([-50.0 - ep, np.full(ep.shape, 50.0)], -1).astype(np.float32)
+    obs = np.concatenate([np.stack([time, ep], -1), goal], -1).astype(np.float32)
+    next_obs = obs.copy()
+    next_obs[..., 0] += 1
+    rows = {"obs": obs, "action": np.zeros((steps, num_envs, 1), np.float32), "ep": ep,
+            "next_obs": next_obs, "terminated": term}
+    buf = hcrl.buffer_init(cap, {k: jnp.asarray(v[0]) for k, v in rows.items()})
+    for start in range(0, steps, 11):
+        buf = hcrl.buffer_insert(buf, {k: jnp.asarray(v[start:start + 11]) for k, v in rows.items()})
+    return buf
+
+
+def test_her_relabels_with_future_goals_of_the_same_episode():
+    buf = td_buffer()
+    n, ratio, thresh = 20_000, 0.3, 0.5
+    b = jax.jit(hcrl.sample_td_batch, static_argnums=(2, 3, 4, 5, 6, 7))(
+        buf, jax.random.PRNGKey(0), n, 0.9, 2, (0, 1), thresh, ratio)
+    obs, nxt, g, rel = (np.asarray(x) for x in (b.obs, b.next_obs, b.obs[:, 2:], b.relabelled))
+    r = np.asarray(b.reward)
+    # the relabel ratio: binomial, 5 standard deviations
+    assert abs(rel.mean() - ratio) < 5 * math.sqrt(ratio * (1 - ratio) / n)
+    # relabelled: g = achieved goal (time, ep) of a later step of the same episode, still stored
+    assert np.all(g[rel, 1] == obs[rel, 1]) and np.all(g[rel, 0] > obs[rel, 0])
+    stored_time = np.asarray(buf.data["obs"])[..., 0]
+    assert np.all(g[rel, 0] <= stored_time.max())
+    # not relabelled: the commanded goal of the episode, unchanged
+    np.testing.assert_array_equal(g[~rel], np.stack([-50 - obs[~rel, 1], np.full((~rel).sum(), 50.0)], -1))
+    # next_obs carries the same goal; the reward is the next state's success against it
+    np.testing.assert_array_equal(nxt[:, 2:], g)
+    np.testing.assert_array_equal(r, (np.linalg.norm(nxt[:, :2] - g, axis=1) < thresh).astype(np.float32))
+    # here r = 1 exactly when the goal is s_{t+1}'s (offset 1); the current state never matches
+    np.testing.assert_array_equal(r == 1, rel & (g[:, 0] == obs[:, 0] + 1))
+    assert 0 < r.mean() < rel.mean()
+    # terminations come from the buffer, and episode ends are sampled (uniform over stored steps)
+    assert 0 < np.asarray(b.terminated).mean() < 1
+
+
+def test_td_batch_without_her_keeps_commanded_goals():
+    b = hcrl.sample_td_batch(td_buffer(), jax.random.PRNGKey(1), 500, 0.9, 2, (0, 1), 0.5, 0.0)
+    assert not np.asarray(b.relabelled).any() and float(np.asarray(b.reward).max()) == 0.0
+    obs = np.asarray(b.obs)
+    np.testing.assert_array_equal(obs[:, 2], -50 - obs[:, 1])
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_target_networks_move_by_tau(algo):
+    """target' = (1 - tau) target + tau online' after each update (TD3: after every
+    policy_delay-th update, the actor's target too; in between, neither target nor actor moves)."""
+    env, args, train, ts = td_setup(algo, ["--tau", "0.1"])
+    ts = train.prefill(ts, 3)
+    b = hcrl.sample_td_batch(ts.buffer, jax.random.PRNGKey(2), 12, 0.9, 4, (0, 1), 0.1, 0.0)
+    params = dict(ts.params, target=perturbed(ts.params["target"], 3))
+    carry = (params, ts.opt)
+    update = jax.jit(train.update)
+    for i in range(1, 3):
+        (new, opt), metrics = update(carry, (b, jax.random.PRNGKey(i)))
+        assert all(np.isfinite(float(v)) for v in metrics.values())
+        moves = algo == "sac" or i % args.policy_delay == 0
+        pairs = [("critic", new["critic"])] + ([("actor", new["actor"])] if algo == "td3" else [])
+        for name, online in pairs:
+            old_t, new_t = carry[0]["target"][name], new["target"][name]
+            expected = jax.tree.map(lambda t, o: 0.9 * t + 0.1 * o, old_t, online) if moves else old_t
+            for x, y in zip(jax.tree.leaves(new_t), jax.tree.leaves(expected)):
+                np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
+        if algo == "td3":
+            same = all(np.array_equal(x, y)
+                       for x, y in zip(jax.tree.leaves(new["actor"]), jax.tree.leaves(carry[0]["actor"])))
+            assert same != moves
+        carry = (new, opt)
+
+
+def test_point_mass_learns_sac_her(tmp_path):
+    """SAC+HER (JaxGCRL defaults but a short unroll: 0.5 updates per env step) reaches a clear
+    success rate on the point mass in 32k env steps (0.98 with seeds 1 and 2 when written; ~45 s)."""
+    summary = hcrl.main(parse(["--env", "point_mass", "--algo", "sac_her", "--num-envs", "16", "--batch-size", "49",
+                               "--unroll-length", "2", "--min-replay-size", "100", "--hidden-dim", "128",
+                               "--total-env-steps", "32000", "--num-evals", "2", "--num-eval-envs", "64",
+                               "--logdir", str(tmp_path)]))
+    assert summary["final"]["success_rate"]["mean"] >= 0.6, summary["final"]
+
+
+def test_baseline_buffer_stores_pre_reset_next_obs_and_no_termination_on_time_limit():
+    """Collected rows: next_obs is s_{t+1} of the same episode (its goal, its dynamics) even on
+    a time-limit step, where obs of the next row is already a fresh episode; terminated stays 0."""
+    env, args, train, ts = td_setup("sac")
+    ts = jax.jit(train.prefill, static_argnums=1)(ts, 4)  # 20 steps per env: two 10-step episodes
+    d = {k: np.asarray(v) for k, v in ts.buffer.data.items()}
+    rows = np.asarray(hcrl.buffer_row(ts.buffer, jnp.arange(int(ts.buffer.size))))
+    obs, nxt, ep, term = d["obs"][rows], d["next_obs"][rows], d["ep"][rows], d["terminated"][rows]
+    assert not term.any()
+    same = ep[1:] == ep[:-1]
+    np.testing.assert_array_equal(nxt[:-1][same], obs[1:][same])  # inside an episode: the next row
+    ends = ~same
+    assert ends.sum() == 4  # one truncation per env after 10 steps (4 envs)
+    np.testing.assert_array_equal(nxt[:-1][ends][:, 4:], obs[:-1][ends][:, 4:])  # its own goal
+    assert np.abs(obs[1:][ends][:, 4:] - obs[:-1][ends][:, 4:]).max() > 1e-3  # the next row: a new one

@@ -38,7 +38,7 @@ def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=10
         return jax.lax.scan(one, (es, key), None, unroll_length)[0]
 
     t0 = time.time()
-    es = hcrl.env_reset(env, jax.random.PRNGKey(0), num_envs)
+    es = jax.jit(hcrl.env_reset, static_argnums=(0, 2))(env, jax.random.PRNGKey(0), num_envs)
     es, key = jax.block_until_ready(rollout(es, jax.random.PRNGKey(1)))  # warm-up: compile once
     compile_s = time.time() - t0
     es, key = jax.block_until_ready(rollout(es, key))  # the state type we time is now step's
@@ -51,6 +51,42 @@ def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=10
     return {"env": env_name, "backend": backend, "num_envs": num_envs, "compile_s": compile_s,
             "median_s_per_unroll": med, "env_steps_per_s": num_envs * unroll_length / med,
             "spread": [float(min(times)), float(max(times))]}
+
+
+def timed(f, *xs, repeats=5):
+    jax.block_until_ready(f(*xs))  # compile and warm up
+    times = []
+    for _ in range(repeats):
+        t0 = time.time()
+        jax.block_until_ready(f(*xs))
+        times.append(time.time() - t0)
+    return float(np.median(times))
+
+
+def breakdown(env_name, algo, num_envs, extra):
+    """Where one training step's time goes: collecting the unroll, sampling every minibatch,
+    and the scan of updates (all stages), each jitted and timed on its own after a warm-up."""
+    env = envs.make_env(env_name)
+    args = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
+    args = dataclasses.replace(args, energy=env.energy if args.energy == "auto" else args.energy)
+    tr = hcrl.make_train(args, env)
+    ts = jax.jit(tr.prefill, static_argnums=1)(jax.jit(tr.init)(jax.random.PRNGKey(0)), 17)
+    n = tr.updates_per_step * args.batch_size
+    sample = jax.jit(lambda buf, k: hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.goal_indices))
+    b = sample(ts.buffer, jax.random.PRNGKey(1))
+    b = jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
+    keys = jax.random.split(jax.random.PRNGKey(2), tr.updates_per_step)
+    updates = jax.jit(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k))[0])
+    step = jax.jit(lambda ts: tr.train_epoch(ts, 1)[0])
+    out = {"env": env_name, "algo": algo, "num_envs": num_envs, "updates_per_step": tr.updates_per_step,
+           "env_steps_per_step": num_envs * args.unroll_length,
+           "collect_s": timed(jax.jit(lambda ts: tr.prefill(ts, 1)), ts),
+           "sample_s": timed(sample, ts.buffer, jax.random.PRNGKey(3)),
+           "updates_s": timed(updates, ts.params, ts.opt, b, keys),
+           "training_step_s": timed(step, ts)}
+    out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
+    out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]
+    return out
 
 
 def peak_memory_gb():
@@ -78,6 +114,8 @@ def main():
     p.add_argument("--num-envs", type=int, nargs="+", default=[256])
     p.add_argument("--algos", nargs="+", default=["hcrl"])
     p.add_argument("--train-steps", type=int, default=0, help="0: env-only ceiling")
+    p.add_argument("--breakdown", action="store_true", help="time collect / sample / updates apart")
+    p.add_argument("--skip-ceiling", action="store_true")
     p.add_argument("--num-evals", type=int, default=10)
     p.add_argument("--num-seeds", type=int, default=1)
     p.add_argument("--set", nargs="*", default=[], help="extra Args fields, name=value (python literal)")
@@ -91,10 +129,19 @@ def main():
         except json.JSONDecodeError:
             extra[k] = v
     result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
-              "versions": hcrl.versions(), "ceiling": [], "train": []}
-    for n in a.num_envs:
-        result["ceiling"].append(env_ceiling(a.env, a.backend, n))
-        print(json.dumps(result["ceiling"][-1]), flush=True)
+              "versions": hcrl.versions(), "ceiling": [], "train": [], "breakdown": [],
+              "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    for name in a.env.split(","):  # several tasks: --env ant,ant_ball
+        for n in a.num_envs if not a.skip_ceiling else []:
+            result["ceiling"].append(env_ceiling(name, a.backend, n))
+            print(json.dumps(result["ceiling"][-1]), flush=True)
+            with open(a.out, "w") as f:  # partial results survive a time-out
+                json.dump(result, f, indent=1)
+    if a.breakdown:
+        for algo in a.algos:
+            for n in a.num_envs:
+                result["breakdown"].append(breakdown(a.env, algo, n, extra))
+                print(json.dumps(result["breakdown"][-1]), flush=True)
     if a.train_steps:
         for algo in a.algos:
             for n in a.num_envs:
@@ -106,6 +153,11 @@ def main():
     print(f"\n{'what':<28}{'num_envs':>9}{'env steps/s':>14}{'compile s':>11}{'wall s':>9}{'success':>9}")
     for c in result["ceiling"]:
         print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{c['env_steps_per_s']:>14,.0f}{c['compile_s']:>11.1f}")
+    for r in result["breakdown"]:
+        print(f"breakdown {r['algo']} {r['env']} x{r['num_envs']}: collect {r['collect_s'] * 1e3:.0f} ms, sample "
+              f"{r['sample_s'] * 1e3:.0f} ms, {r['updates_per_step']} updates {r['updates_s'] * 1e3:.0f} ms "
+              f"({r['per_update_us']:.0f} us each), whole step {r['training_step_s'] * 1e3:.0f} ms "
+              f"= {r['implied_sps']:,.0f} env steps/s")
     for r in result["train"]:
         print(f"{r['algo'] + ' x' + str(r['num_seeds']) + ' ' + r['env']:<28}{r['num_envs']:>9}{r['steady_sps']:>14,.0f}"
               f"{r['compile_s']:>11.1f}{r['wall_s']:>9.0f}{r['final_success']['mean']:>9.3f}  mem {r['peak_mem_gb']:.2f} GB")
