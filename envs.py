@@ -40,9 +40,68 @@ hcrl.py (the goal-env glue), so a task stays a pure function of (rng) and (state
 # - Not a deviation but worth knowing: cheetah's goal is fixed at x = 5 on every reset (as
 #   JaxGCRL), so it is the one task whose goal does not vary with the reset key.
 
+# DEVIATIONS FROM JAXGCRL, manipulation tasks:
+# - reward: sparse success for every task (the base). JaxGCRL's pusher_reacher (-|goal - tip|) and
+#   pusher2 (-sum obj-goal dist + 0.1*(-sum a^2) + 0.5*(-mean obj-tip dist)) were always dense;
+#   reacher/pusher had a never-enabled dense option (-dist / dist+0.1ctrl+0.5near); not ported.
+# - pusher_easy/hard, pusher_reacher, pusher2: success from the POST-step state (JaxGCRL measured
+#   the pre-step state, one step stale, ENVS.md §8.6).
+# - goal_reach_thresh added where JaxGCRL lacked it (§8.11): pusher_reacher 0.1, pusher2 0.1
+#   (per object), arm_grasp 1.0 on a normalised compound distance (see ArmGrasp).
+# - reacher/pusher*: default backend mjx (JaxGCRL: generalized); spring/positional/generalized are
+#   accepted. On spring/positional we use JaxGCRL's/brax's 0.005x4 (reacher, gear 25) and
+#   0.001x50 (pusher, gear 20), so dt stays 0.02 / 0.05 on every backend.
+# - metrics are the base's {dist, success, success_easy}; JaxGCRL's reward_dist/ctrl/near and
+#   success_hard are not emitted; reset metrics are computed from the reset state (JaxGCRL: zeros).
+# - success_easy: JaxGCRL had none for reacher/pusher*; we use 2x the threshold (0.1 / 0.2).
+#   arm_* keep JaxGCRL's 0.3; arm_grasp keeps its (0.15, 0.05) compound rule.
+# - pusher2: the second goal's first coordinate gets its own random key (JaxGCRL reused g1's key,
+#   so both goals shared it, §8.8); success = both objects within 0.1 (as JaxGCRL), expressed as
+#   goal_distance = max of the two object-goal distances; success_easy = both within 0.2
+#   (JaxGCRL: a 0/1/2 count); spring/positional work (JaxGCRL's branch used a nonexistent sys.dt).
+# - pusher*: each goal body gets a z slide after its y, x slides (nq 12 / 17 instead of 11 / 15);
+#   reset and step leave it at 0 (no gravity, no contact), so observations are unchanged; it
+#   exists so `with_goal` can place a goal exactly (JaxGCRL's goal z was fixed).
+# - pusher: the goal's z (0.048 below the object) is KEPT, success uses the 3-D CoM distance as in
+#   JaxGCRL (effective xy threshold 0.0877); the "tip" is KEPT as the wrist-flex CoM (§8.7).
+# - arm_*: MJCF written from the facts with primitive geoms only; JaxGCRL's 49 OBJ meshes were
+#   visual-only (contype/conaffinity 0, no mass: every link has an explicit inertial), so they are
+#   replaced by one non-colliding, massless visual capsule per link. Same joints, inertials,
+#   actuators, equality, contact pairs, timestep 0.002 x 25, iterations 6 / ls 12, implicitfast,
+#   impratio 10 (binpick). Bodies are written already in brax-fused order (cube, goal_marker,
+#   link1..7, fingers; hand folded into link7), so plain MuJoCo and brax see the same model.
+# - arm_*: panda class defaults. JaxGCRL's brax fusion dropped `childclass="panda"` (§1.2, §8.9),
+#   so what actually trained had joints 1-7 with armature 0, damping 0 and joints 1, 3, 5, 7
+#   unlimited. We reproduce what ran (default); `panda_defaults=True` gives the intended
+#   Menagerie-style armature 0.1, damping 5, range +-2.8973 on all seven joints.
+# - arm_*: the servo gain/bias mismatch of actuators 3-7 (§8.18) is KEPT (what trained).
+# - arm_*: obs "gripper force" = 0.1*mean(qfrc_actuator of the two finger DoFs). JaxGCRL's
+#   push/binpick averaged qfrc_actuator[:-2] (7 arm servo forces and 12 zeros), a slicing bug;
+#   arm_grasp already used the finger DoFs.
+# - arm_*: the goal lives in the goal marker's qpos (JaxGCRL: info["goal"] plus a marker written
+#   after pipeline_init, so x lagged at reset). We write it before pipeline_init and re-pin the
+#   marker (qpos, zero qvel) after every step, so the observed goal is exact and x is consistent.
+# - arm_*: "eef" stays the link7 origin (flange), as in JaxGCRL (§8.9); x/xd lag q by one substep
+#   on MJX exactly as in JaxGCRL (§8.17).
+# - arm_*: episode_length = 1000 (what JaxGCRL's runner trained with); the classes' recommended
+#   values (100 reach/grasp, 150 push/binpick) are noted per class and not used.
+# - arm_grasp: initial finger vector fixed: 0.04 goes into both finger slides and 0 into the
+#   fingertip hinges (JaxGCRL put 0.04 into the left-fingertip hinge, §8.10); the width target is
+#   goal[6] (JaxGCRL indexed goal[9], which JAX clamps to goal[6]: same value); the goal is
+#   recomputed from the post-step cube after every step and stored in ghost DoFs (the marker's
+#   free joint plus 3 + 1 non-colliding gravcomp slides after the arm: nq 29, JaxGCRL 25; obs
+#   indices unchanged), so the obs goal is current (JaxGCRL's obs goal was one step stale) and
+#   `with_goal` can command any 7-D goal;
+#   the fingertip midpoint is compared with the goal's midpoint of the two fingertip targets,
+#   which equals the cube for the commanded goal (JaxGCRL: obs cube), so relabelled goals stay
+#   consistent. The fingertip bodies' inertial/hinge axis are not documented: ours are a 1 g
+#   point mass on a z hinge with range +-1e-4 (armature 0.1, damping 5) - UNVERIFIED.
+# - arm_*: actions are not clipped (as JaxGCRL); MuJoCo clamps each target to its ctrlrange.
+
 from __future__ import annotations
 
 import abc
+import copy
 import functools
 import os
 import xml.etree.ElementTree as ET
@@ -655,26 +714,17 @@ def simple_maze_xml(world_geoms: Sequence[str]) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-class SimpleMaze(AntBase):
+class SimpleMaze(AntMaze):
     """`simple_{u,big,hardest}_maze`: steer a point mass (x'' ~ force) to a goal cell. It shares
-    the ant's backends, solver settings, reset noise and (always satisfied) health rule."""
+    the ant maze's reset and the ant's backends, solver settings, reset noise and (always
+    satisfied) health rule."""
 
     state_dim = 4
-    goal_indices = (0, 1)
-    maze_scale = 4.0
 
     def __init__(self, layout: str = "u_maze", backend: str = "mjx"):
         self.maze = Maze(_layout(MAZE_LAYOUTS, layout), self.maze_scale)
         self.name = f"simple_{layout}"
-        super().__init__(simple_maze_xml(self.maze.wall_geoms()), backend)
-
-    def _reset_physics(self, rng):
-        k_init, k_start, k_goal = jax.random.split(rng, 3)
-        q, qd = self._noisy_init(k_init)
-        q = q.at[:2].set(_pick(k_start, self.maze.starts))
-        q = q.at[-2:].set(_pick(k_goal, self.maze.goals))
-        qd = qd.at[-2:].set(0.0)
-        return self.pipeline_init(q, qd)
+        AntBase.__init__(self, simple_maze_xml(self.maze.wall_geoms()), backend)
 
     def _obs(self, ps):
         return jnp.concatenate([ps.q[:2], ps.qd[:2], ps.x.pos[-1, :2]])
@@ -880,6 +930,709 @@ class Cheetah(PhysicsGoalEnv):
         return jnp.concatenate([ps.q[:9], ps.qd[:9], ps.x.pos[-1, :1]])
 
 
+def _check_backend(backend: str, allowed: Sequence[str], name: str) -> None:
+    if backend not in allowed:
+        raise ValueError(f"--backend {backend!r}: {name} supports {tuple(allowed)}")
+
+
+def _link_com(env: PhysicsGoalEnv, ps, i: int) -> jax.Array:
+    """World CoM of brax link i (= MuJoCo xipos[i+1]) on every backend."""
+    off = env.sys.link.inertia.transform.pos[i]
+    return ps.x.pos[i] + brax_math.rotate(off, ps.x.rot[i])
+
+
+# ---------------------------------------------------------------------------------------
+# Reacher (brax's reacher.xml: 2-link planar arm, no contacts)
+# ---------------------------------------------------------------------------------------
+REACHER_BACKEND_FRAMES = {  # (timestep, n_frames): dt = 0.02 on every backend
+    "mjx": (0.01, 2), "generalized": (0.01, 2), "spring": (0.005, 4), "positional": (0.005, 4)}
+
+
+class Reacher(PhysicsGoalEnv):
+    """`reacher`: bring the fingertip to a target within radius 0.2 (ENVS.md §3.12)."""
+
+    name = "reacher"
+    state_dim = 10
+    goal_indices = (4, 5, 6)  # tip xyz
+    goal_reach_thresh = 0.05
+    success_easy_thresh = 0.1
+    episode_length = 1000
+    energy = "norm"
+    tip_offset = (0.11, 0.0, 0.0)  # fingertip (fused into body1) in body1's frame
+
+    def __init__(self, backend: str = "mjx"):
+        _check_backend(backend, BACKENDS, "reacher")
+        timestep, n_frames = REACHER_BACKEND_FRAMES[backend]
+        opt = {"opt.timestep": timestep}
+        if backend in ("spring", "positional"):
+            opt["actuator.gear"] = jnp.array([25.0, 25.0])
+        with open(brax_asset("reacher.xml")) as f:
+            xml = f.read()
+        super().__init__(xml, backend, n_frames, opt)
+
+    def _reset_physics(self, rng):
+        k_q, k_qd, k_r, k_th = jax.random.split(rng, 4)
+        q = self.sys.init_q + jax.random.uniform(k_q, (self.sys.q_size(),), minval=-0.1, maxval=0.1)
+        qd = jax.random.uniform(k_qd, (self.sys.qd_size(),), minval=-0.005, maxval=0.005)
+        r = jax.random.uniform(k_r, (), minval=0.0, maxval=0.2)  # uniform in radius, as JaxGCRL
+        th = jax.random.uniform(k_th, (), minval=0.0, maxval=2 * jnp.pi)
+        q = q.at[2:].set(r * jnp.array([jnp.cos(th), jnp.sin(th)]))
+        qd = qd.at[2:].set(0.0)
+        return self.pipeline_init(q, qd)
+
+    def with_goal(self, state, goal):
+        ps = state.pipeline_state  # the target slides hold the goal's x, y (z is 0.01, the arm's)
+        return self._state(self.pipeline_init(ps.q.at[2:4].set(goal[:2]), ps.qd))
+
+    def _obs(self, ps):
+        theta = ps.q[:2]
+        off = jnp.array(self.tip_offset)
+        tip = ps.x.pos[1] + brax_math.rotate(off, ps.x.rot[1])
+        # JaxGCRL's Transform(pos=off).do(xd[body1]): the offset is NOT rotated into the world.
+        tip_vel = ps.xd.vel[1] + jnp.cross(ps.xd.ang[1], off)
+        return jnp.concatenate([jnp.cos(theta), jnp.sin(theta), tip, tip_vel, ps.x.pos[2]])
+
+
+# ---------------------------------------------------------------------------------------
+# Pusher family (brax's 7-DoF "arm3d" pusher.xml)
+# ---------------------------------------------------------------------------------------
+PUSHER_BACKEND_FRAMES = {  # (timestep, n_frames): dt = 0.05 on every backend
+    "mjx": (0.01, 5), "generalized": (0.01, 5), "spring": (0.001, 50), "positional": (0.001, 50)}
+PUSHER_OBJECT_Z, PUSHER_GOAL_Z = -0.275, -0.323
+
+
+def pusher_xml(n_objects: int = 1) -> str:
+    """brax's pusher.xml; with n_objects=2, JaxGCRL's pusher2 layout: object1, goal1, object2,
+    goal2, each body at (0, 0, z) with a y-slide then an x-slide (q = world y, world x)."""
+    root = ET.parse(brax_asset("pusher.xml")).getroot()
+    worldbody = root.find("worldbody")
+    # a z slide on the (massless, non-colliding, gravity-free) goal, so `with_goal` can place it
+    # anywhere; it stays at 0 in every reset and step, so observations are JaxGCRL's.
+    worldbody.find("body[@name='goal']").append(ET.fromstring(
+        '<joint name="goal_slidez" type="slide" pos="0 0 0" axis="0 0 1" range="-10.3213 10.3" damping="0.5"/>'))
+    if n_objects == 1:
+        return ET.tostring(root, encoding="unicode")
+    obj, goal = worldbody.find("body[@name='object']"), worldbody.find("body[@name='goal']")
+    worldbody.remove(obj)
+    worldbody.remove(goal)
+    for k in range(1, n_objects + 1):
+        for proto, z, prefix in ((obj, PUSHER_OBJECT_Z, "obj"), (goal, PUSHER_GOAL_Z, "goal")):
+            b = copy.deepcopy(proto)
+            b.set("name", f"{proto.get('name')}{k}")
+            b.set("pos", f"0 0 {z}")
+            for g in b.iter("geom"):
+                if g.get("name"):
+                    g.set("name", f"{g.get('name')}{k}")
+            for j in b.iter("joint"):
+                j.set("name", j.get("name").replace(prefix, f"{prefix}{k}", 1))
+            worldbody.append(b)
+    return ET.tostring(root, encoding="unicode")
+
+
+class PusherBase(PhysicsGoalEnv):
+    """Shared pusher logic: per-backend dt, arm qvel noise, CoM readings, the 0.17 rule."""
+
+    energy = "l2"
+    goal_reach_thresh = 0.1
+    success_easy_thresh = 0.2
+    episode_length = 1000
+    n_objects = 1
+
+    def __init__(self, backend: str = "mjx"):
+        _check_backend(backend, BACKENDS, self.name or type(self).__name__)
+        timestep, n_frames = PUSHER_BACKEND_FRAMES[backend]
+        opt = {"opt.timestep": timestep}
+        if backend in ("spring", "positional"):
+            opt["actuator.gear"] = jnp.full((7,), 20.0)
+        super().__init__(pusher_xml(self.n_objects), backend, n_frames, opt)
+        names = list(self.sys.link_names)
+        self._tip = names.index("r_wrist_flex_link")  # tips_arm is fused into r_wrist_roll_link
+        suffix = [""] if self.n_objects == 1 else [str(k) for k in range(1, self.n_objects + 1)]
+        self._objects = [names.index(f"object{s}") for s in suffix]
+        self._goals = [names.index(f"goal{s}") for s in suffix]
+        m = self.sys.mj_model
+        # (qpos address of the y slide, body pos) of object1, goal1[, object2, goal2]
+        self._slides = []
+        for s in suffix:
+            for b in (f"object{s}", f"goal{s}"):
+                bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b)
+                self._slides.append((int(m.jnt_qposadr[m.body_jntadr[bid]]), np.array(m.body_pos[bid])))
+
+    def with_goal(self, state, goal):
+        """Move the goal bodies' CoMs to `goal` (y, x, z slides: q = world - body pos)."""
+        ps = state.pipeline_state
+        q = ps.q
+        for k, (adr, pos) in enumerate(self._slides[1::2]):
+            g = goal[3 * k:3 * k + 3] - pos
+            q = q.at[adr:adr + 3].set(jnp.stack([g[1], g[0], g[2]]))
+        return self._state(self.pipeline_init(q, ps.qd))
+
+    def _arm_qd_noise(self, rng):
+        qd = jnp.zeros(self.sys.qd_size())
+        return qd.at[:7].set(jax.random.uniform(rng, (7,), minval=-0.005, maxval=0.005))
+
+    @staticmethod
+    def _min_separation(c, g):
+        """JaxGCRL/brax rule: push the object out to 0.17 from the goal, scaling c about 0."""
+        norm = brax_math.safe_norm(c - g)
+        return c * jnp.where(norm < 0.17, 0.17 / norm, 1.0)
+
+    def _com(self, ps, i):
+        return _link_com(self, ps, i)
+
+
+class Pusher(PusherBase):
+    """`pusher_easy` / `pusher_hard`: push the object's CoM to the goal (ENVS.md §3.13)."""
+
+    state_dim = 20
+    goal_indices = (10, 11, 12)  # object CoM xyz
+
+    def __init__(self, kind: str = "easy", backend: str = "mjx"):
+        if kind not in ("easy", "hard"):
+            raise ValueError(f"pusher kind {kind!r}: easy or hard")
+        self.kind = kind
+        self.name = f"pusher_{kind}"
+        super().__init__(backend)
+
+    def _reset_physics(self, rng):
+        k_c0, k_c1, k_g0, k_g1, k_qd = jax.random.split(rng, 5)
+        u = jax.random.uniform
+        c = jnp.array([u(k_c0, (), minval=-0.3, maxval=-1e-6), u(k_c1, (), minval=-0.2, maxval=0.2)])
+        if self.kind == "easy":
+            g = jnp.array([u(k_g0, (), minval=-0.3, maxval=-1e-6) - 0.25,
+                           u(k_g1, (), minval=-0.2, maxval=0.2)])
+        else:
+            g = jnp.array([u(k_g0, (), minval=-0.65, maxval=0.35), u(k_g1, (), minval=-0.55, maxval=0.45)])
+        c = self._min_separation(c, g)
+        q = self.sys.init_q.at[7:11].set(jnp.concatenate([c, g]))  # (y-slide, x-slide) each
+        return self.pipeline_init(q, self._arm_qd_noise(k_qd))
+
+    def _obs(self, ps):
+        return jnp.concatenate([ps.q[:7], self._com(ps, self._tip), self._com(ps, self._objects[0]),
+                                ps.qd[:7], self._com(ps, self._goals[0])])
+
+
+class PusherReacher(PusherBase):
+    """`pusher_reacher` (JaxGCRL's debug task): bring the wrist to the goal; object parked away."""
+
+    name = "pusher_reacher"
+    state_dim = 17
+    goal_indices = (14, 15, 16)  # wrist-flex CoM xyz
+
+    def _reset_physics(self, rng):
+        k_g0, k_g1, k_qd = jax.random.split(rng, 3)
+        u = jax.random.uniform
+        g = jnp.array([u(k_g0, (), minval=-0.3, maxval=-1e-6), u(k_g1, (), minval=-0.2, maxval=0.2)])
+        c = self._min_separation(jnp.array([1.0, 1.0]), g)  # parked (the rule never fires here)
+        q = self.sys.init_q.at[7:11].set(jnp.concatenate([c, g]))
+        return self.pipeline_init(q, self._arm_qd_noise(k_qd))
+
+    def _obs(self, ps):
+        return jnp.concatenate([ps.q[:7], ps.qd[:7], self._com(ps, self._tip),
+                                self._com(ps, self._goals[0])])
+
+
+class Pusher2(PusherBase):
+    """`pusher2`: two objects to two goals; success when both are within 0.1."""
+
+    name = "pusher2"
+    state_dim = 23
+    goal_indices = tuple(range(10, 16))  # object1 CoM, object2 CoM
+    n_objects = 2
+
+    def _reset_physics(self, rng):
+        ks = jax.random.split(rng, 9)
+        u = jax.random.uniform
+        c1 = jnp.array([u(ks[0], (), minval=-0.35, maxval=-0.05), u(ks[1], (), minval=0.25, maxval=0.45 - 1e-6)])
+        c2 = jnp.array([u(ks[2], (), minval=-0.35, maxval=-0.05), u(ks[3], (), minval=0.45 + 1e-6, maxval=0.65)])
+        g1 = jnp.array([u(ks[4], (), minval=-0.70, maxval=0.30), u(ks[5], (), minval=-0.15, maxval=0.375 - 1e-6)])
+        g2 = jnp.array([u(ks[6], (), minval=-0.70, maxval=0.30), u(ks[7], (), minval=0.375 + 1e-6, maxval=0.9)])
+        c1, c2 = self._min_separation(c1, g1), self._min_separation(c2, g2)
+        q = self.sys.init_q
+        for (adr, _), v in zip(self._slides, (c1, g1, c2, g2)):
+            q = q.at[adr:adr + 2].set(v)
+        return self.pipeline_init(q, self._arm_qd_noise(ks[8]))
+
+    def _obs(self, ps):
+        objs = [self._com(ps, i) for i in self._objects]
+        goals = [self._com(ps, i) for i in self._goals]
+        return jnp.concatenate([ps.q[:7], self._com(ps, self._tip), *objs, ps.qd[:7], *goals])
+
+    def goal_distance(self, obs):
+        """max over objects of the 3-D object-goal distance: < 0.1 iff both objects are placed."""
+        a = self.achieved_goal(obs).reshape(obs.shape[:-1] + (2, 3))
+        g = obs[..., self.state_dim:].reshape(obs.shape[:-1] + (2, 3))
+        return jnp.max(jnp.linalg.norm(a - g, axis=-1), axis=-1)
+
+
+# ---------------------------------------------------------------------------------------
+# Franka Panda arm family (JaxGCRL manipulation/), primitive-geometry MJCF
+# ---------------------------------------------------------------------------------------
+# Menagerie panda kinematics and inertials: (name, pos, quat, mass, com, fullinertia, range).
+# range None = unlimited in the model that JaxGCRL actually simulated (class defaults fused away).
+PANDA_LINKS = (
+    ("link1", "0 0 0.333", None, 4.970684, "0.003875 0.002081 -0.04762",
+     "0.70337 0.70661 0.0091170 -0.00013900 0.0067720 0.019169", None),
+    ("link2", None, "1 -1 0 0", 0.646926, "-0.003141 -0.02872 0.003495",
+     "0.0079620 2.8110e-2 2.5995e-2 -3.925e-3 1.0254e-2 7.04e-4", "-1.7628 1.7628"),
+    ("link3", "0 -0.316 0", "1 1 0 0", 3.228604, "2.7518e-2 3.9252e-2 -6.6502e-2",
+     "3.7242e-2 3.6155e-2 1.083e-2 -4.761e-3 -1.1396e-2 -1.2805e-2", None),
+    ("link4", "0.0825 0 0", "1 1 0 0", 3.587895, "-5.317e-2 1.04419e-1 2.7454e-2",
+     "2.5853e-2 1.9552e-2 2.8323e-2 7.796e-3 -1.332e-3 8.641e-3", "-3.0718 -0.0698"),
+    ("link5", "-0.0825 0.384 0", "1 -1 0 0", 1.225946, "-1.1953e-2 4.1065e-2 -3.8437e-2",
+     "3.5549e-2 2.9474e-2 8.627e-3 -2.117e-3 -4.037e-3 2.29e-4", None),
+    ("link6", None, "1 1 0 0", 1.666555, "6.0149e-2 -1.4117e-2 -1.0517e-2",
+     "1.964e-3 4.354e-3 5.433e-3 1.09e-4 -1.158e-3 3.41e-4", "-0.0175 3.7525"),
+    ("link7", "0.088 0 0", "1 1 0 0", 0.735522, "1.0517e-2 -4.252e-3 6.1597e-2",
+     "1.2516e-2 1.0027e-2 4.815e-3 -4.28e-4 -1.196e-3 -7.41e-4", None),
+)
+# Visual-only capsules (no mass: explicit inertials; no contacts): from the link origin to the
+# next joint, in the link frame. They stand in for the Menagerie visual meshes.
+PANDA_VISUAL = {
+    "link1": ("0 0 -0.19 0 0 0", 0.06), "link2": ("0 0 0 0 -0.316 0", 0.06),
+    "link3": ("0 0 0 0.0825 0 0", 0.055), "link4": ("0 0 0 -0.0825 0.384 0", 0.055),
+    "link5": ("0 0 -0.22 0 0 0", 0.05), "link6": ("0 0 0 0.088 0 0", 0.045),
+    "link7": ("0 0 0 0 0 0.107", 0.04),
+}
+# Actuators 1-7: (gain kp, bias kp, kv, force limit, ctrlrange); JaxGCRL's env XMLs (§3.14).
+PANDA_ACTUATORS = (
+    (4500, 4500, 450, 87, "-2.8973 2.8973"), (4500, 4500, 450, 87, "-1.7628 1.7628"),
+    (2000, 3500, 350, 87, "-2.8973 2.8973"), (2000, 3500, 350, 87, "-3.0718 -0.0698"),
+    (1000, 2000, 200, 12, "-2.8973 2.8973"), (1000, 2000, 200, 12, "-0.0175 3.7525"),
+    (1000, 2000, 200, 12, "-2.8973 2.8973"),
+)
+PANDA_HOME = (1.571, 0.742, 0.0, -1.571, 0.0, 3.054, 1.449)
+# Action -> joint target: angle = mid + a * half (joints 3, 5, 7 fixed).
+ARM_TARGET_MIN = np.array([0.3491, 0.0, 0.0, -3.0718, 0.0, 2.3562, 1.4487])
+ARM_TARGET_MAX = np.array([2.7925, 1.48353, 0.0, -0.0698, 0.0, 3.7525, 1.4487])
+HAND_POS = np.array([0.0, 0.0, 0.107])  # hand in the link7 frame (fused into link7)
+HAND_QUAT = np.array([0.9238795, 0.0, 0.0, -0.3826834])
+
+
+def _quat_mul(a, b) -> np.ndarray:
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, np.asarray(a, float), np.asarray(b, float) / np.linalg.norm(b))
+    return out
+
+
+def _in_hand(pos, quat=(1, 0, 0, 0)) -> Tuple[str, str]:
+    """Fold a pose given in the (fused-away) hand frame into the link7 frame."""
+    p = np.zeros(3)
+    mujoco.mju_rotVecQuat(p, np.asarray(pos, float), HAND_QUAT)
+    p += HAND_POS
+    q = _quat_mul(HAND_QUAT, quat)
+    f = lambda v: " ".join(f"{x:.9g}" for x in v)
+    return f(p), f(q)
+
+
+def _box(name, pos, size, rgba="0.6 0.6 0.6 1"):
+    return (f'<geom name="{name}" type="box" pos="{pos}" size="{size}" rgba="{rgba}" '
+            f'contype="0" conaffinity="0"/>')
+
+
+def panda_xml(
+    *,
+    cube_pos: Sequence[float] | None,
+    marker_pos: Sequence[float],
+    marker_geoms: str,
+    fingers: bool = True,
+    fingertips: bool = False,
+    world_geoms: Sequence[str] = (),
+    pairs: Sequence[Tuple[str, str]] = (),
+    impratio: float | None = None,
+    panda_defaults: bool = False,
+    ghost_bodies: Sequence[str] = (),
+) -> str:
+    """A JaxGCRL panda_*.xml rebuilt with primitive geoms, in brax-fused body order."""
+    if panda_defaults:  # Menagerie class defaults, as the XML intended
+        jdef = lambda rng: f'armature="0.1" damping="5" range="{rng or "-2.8973 2.8973"}"'
+    else:  # what brax fusion left in JaxGCRL's simulated model
+        jdef = lambda rng: 'armature="0" damping="0"' + (f' range="{rng}"' if rng else "")
+
+    hand_pos, hand_quat = _in_hand((0, 0, 0.035), (1, 1, 0, 0))
+    lf_pos, lf_quat = _in_hand((0, 0, 0.0584))
+    rf_pos, rf_quat = _in_hand((0, 0, 0.0584), (0, 0, 0, 1))
+
+    def finger(side, pos, quat, jname):
+        tip = ""
+        if fingertips:
+            tip = (f'<body name="{side}_fingertip" pos="0 0.005 0.07">'
+                   f'<inertial mass="0.001" pos="0 0 0" diaginertia="1e-7 1e-7 1e-7"/>'
+                   f'<joint name="{side}_fingertip_joint" type="hinge" axis="0 0 1" range="-1e-4 1e-4" '
+                   f'armature="0.1" damping="5"/></body>')
+        return (f'<body name="{side}_finger" pos="{pos}" quat="{quat}">'
+                f'<inertial mass="0.015" pos="0 0 0" diaginertia="2.375e-6 2.375e-6 7.5e-7"/>'
+                f'<joint name="{jname}" type="slide" axis="0 1 0" range="0 0.05" armature="0.1" damping="5"/>'
+                f'<geom name="{side}_finger_geom" type="box" size="0.015 0.005 0.04" pos="0 0.0055 0.035" '
+                f'friction="10 0.005 0.0001" rgba="0.25 0.25 0.25 1" contype="0" conaffinity="0"/>'
+                f'{tip}</body>')
+
+    hand = (f'<geom name="hand_geom" type="capsule" size="0.04 0.06" pos="{hand_pos}" quat="{hand_quat}" '
+            f'rgba="1 1 1 1" contype="0" conaffinity="0"/>')
+    if fingers:
+        hand += finger("left", lf_pos, lf_quat, "finger_joint1")
+        hand += finger("right", rf_pos, rf_quat, "finger_joint2")
+
+    arm = hand
+    for (name, pos, quat, mass, com, inertia, rng), idx in zip(reversed(PANDA_LINKS), range(7, 0, -1)):
+        fromto, radius = PANDA_VISUAL[name]
+        attrs = (f' pos="{pos}"' if pos else "") + (f' quat="{quat}"' if quat else "")
+        arm = (f'<body name="{name}"{attrs}>'
+               f'<inertial mass="{mass}" pos="{com}" fullinertia="{inertia}"/>'
+               f'<joint name="joint{idx}" type="hinge" axis="0 0 1" {jdef(rng)}/>'
+               f'<geom type="capsule" fromto="{fromto}" size="{radius}" rgba="1 1 1 1" group="2" '
+               f'contype="0" conaffinity="0"/>'
+               f'{arm}</body>')
+
+    cube = ""
+    if cube_pos is not None:
+        cube = (f'<body name="cube" pos="{" ".join(map(str, cube_pos))}"><freejoint name="cube_joint"/>'
+                f'<geom name="cube_geom" type="box" size="0.03 0.03 0.03" density="1000" rgba="0 0.4 0 1" '
+                f'contype="0" conaffinity="0"/></body>')
+    marker = (f'<body name="goal_marker" pos="{" ".join(map(str, marker_pos))}" gravcomp="1">'
+              f'<freejoint name="goal_joint"/>{marker_geoms}</body>')
+    world = "".join([
+        '<light name="top" pos="0 0 2" mode="trackcom"/>',
+        # link0 (fused into the world): visual only
+        '<geom type="capsule" fromto="0 0 0 0 0 0.2" size="0.07" rgba="1 1 1 1" group="2" '
+        'contype="0" conaffinity="0"/>',
+        '<geom name="table_geom" type="plane" pos="0 0.2 0" size="2.8 2.4 0.1" friction="0.2 0.005 0.0001" '
+        'group="4" contype="0" conaffinity="0"/>',
+        *world_geoms, cube, marker, arm, *ghost_bodies])
+
+    act = "".join(
+        f'<general name="actuator{i + 1}" joint="joint{i + 1}" dyntype="none" biastype="affine" '
+        f'gainprm="{kp}" biasprm="0 -{bkp} -{kv}" forcerange="-{fr} {fr}" ctrlrange="{cr}"/>'
+        for i, (kp, bkp, kv, fr, cr) in enumerate(PANDA_ACTUATORS))
+    equality = ""
+    if fingers:
+        act += "".join(
+            f'<general name="actuator{8 + k}" joint="finger_joint{1 + k}" dyntype="none" biastype="affine" '
+            f'gainprm="0.09804 0 0" biasprm="0 -500 -50" forcerange="-500 500" ctrlrange="0 255"/>'
+            for k in range(2))
+        equality = ('<equality><joint joint1="finger_joint1" joint2="finger_joint2" '
+                    'solimp="0.95 0.99 0.001" solref="0.005 1"/></equality>')
+    contact = "".join(f'<pair geom1="{a}" geom2="{b}"/>' for a, b in pairs)
+    imp = f' impratio="{impratio}"' if impratio else ""
+    return (f'<mujoco model="panda"><compiler angle="radian" autolimits="true"/>'
+            f'<option timestep="0.002" iterations="6" ls_iterations="12" integrator="implicitfast"{imp}/>'
+            f'<worldbody>{world}</worldbody>{equality}<contact>{contact}</contact>'
+            f'<actuator>{act}</actuator></mujoco>')
+
+
+def _pad(name, x, y, half, rgba):
+    return _box(name, f"{x} {y} 0.0005", f"{half} {half} 0.0005", rgba)
+
+
+def _walled_bin(prefix, x, y, off, long_half, short_half, rgba):
+    """Four walls at +-off around (x, y): two along x, two along y (half height 0.033)."""
+    return [
+        _box(f"{prefix}1", f"{x} {y - off} 0.033", f"{long_half} 0.005 0.033", rgba),
+        _box(f"{prefix}2", f"{x} {y + off} 0.033", f"{long_half} 0.005 0.033", rgba),
+        _box(f"{prefix}3", f"{x + off} {y} 0.033", f"0.005 {short_half} 0.033", rgba),
+        _box(f"{prefix}4", f"{x - off} {y} 0.033", f"0.005 {short_half} 0.033", rgba),
+    ]
+
+
+HAND = ("hand_geom", "left_finger_geom", "right_finger_geom")
+PUSH_PAIRS = (
+    [("cube_geom", "table_geom")] + [("cube_geom", g) for g in HAND]
+    + [("table_geom", g) for g in HAND] + [("left_finger_geom", "right_finger_geom")])
+MARKER_BOX = ('<geom name="goal_marker_geom" type="box" size="0.03 0.03 0.03" rgba="0.3 1 0.3 1" '
+              'contype="0" conaffinity="0"/>')
+
+
+class ArmBase(PhysicsGoalEnv):
+    """Shared Panda logic (ENVS.md §3.14): mjx only, 0.002 x 25, joint-angle action mapping,
+    binary gripper, goal held in the (pinned, non-colliding) goal marker's qpos.
+
+    CPU compile cost (2 loaded cores, jit(vmap(step)), process time): ant 18 s, arm without any
+    pair 25 s, push's 8 pairs 39 s, binpick's 40 pairs 48 s. MJX batches pairs by geom-type
+    combination, so binpick's extra 32 pairs (same box/capsule/plane types) cost little; every
+    pair of the original is kept (dropping e.g. the box-box ones saves only ~4.5 s)."""
+
+    energy = "dot"
+    goal_reach_thresh = 0.1
+    success_easy_thresh = 0.3
+    episode_length = 1000  # JaxGCRL's runner; the classes "recommend" 100 (reach, grasp) / 150
+    has_gripper = True
+    cube_centre: Tuple[float, float] = (0.0, 0.0)
+    cube_noise = 0.0
+    goal_centre: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+    goal_noise = 0.0
+    marker_qpos = 7  # qpos address of the goal marker's free joint (0 when there is no cube)
+
+    def __init__(self, xml: str, backend: str = "mjx"):
+        if backend != "mjx":
+            raise ValueError(f"--backend {backend!r}: {self.name} runs on mjx only (use --backend mjx)")
+        opt = {"opt.timestep": 0.002, "opt.iterations": 6, "opt.ls_iterations": 12}
+        super().__init__(xml, backend, 25, opt)
+        names = list(self.sys.link_names)
+        self._link7 = names.index("link7")
+        self._arm_q = 7 + self.marker_qpos  # joint1..7 follow the marker's 7 qpos
+        if self.has_gripper:
+            self._fingers = (names.index("left_finger"), names.index("right_finger"))
+        mid = (ARM_TARGET_MIN + ARM_TARGET_MAX) / 2
+        half = (ARM_TARGET_MAX - ARM_TARGET_MIN) / 2
+        self._target_mid, self._target_half = jnp.asarray(mid), jnp.asarray(half)
+
+    @property
+    def action_size(self) -> int:
+        return 5 if self.has_gripper else 4
+
+    # --- reset --------------------------------------------------------------------------
+    def _home_q(self) -> jax.Array:
+        """Arm (and finger) part of q at reset."""
+        return jnp.array([*PANDA_HOME, 0.04, 0.04] if self.has_gripper else PANDA_HOME)
+
+    def _sample_goal(self, rng, q) -> jax.Array:
+        noise = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0) * self.goal_noise
+        return jnp.asarray(self.goal_centre).at[:2].add(noise)
+
+    def _reset_physics(self, rng):
+        k_cube, k_goal = jax.random.split(rng)
+        q = self.sys.init_q  # cube and marker at their body pos, identity quats
+        if self.marker_qpos:  # there is a cube: xy = centre + noise * U(-1, 1)
+            xy = jnp.asarray(self.cube_centre) + self.cube_noise * jax.random.uniform(
+                k_cube, (2,), minval=-1.0, maxval=1.0)
+            q = q.at[0:2].set(xy)
+        q = q.at[self._arm_q:].set(self._home_q())
+        goal = self._sample_goal(k_goal, q)
+        return self.pipeline_init(self._place_goal(q, goal), jnp.zeros(self.sys.qd_size()))
+
+    def _place_goal(self, q, goal):
+        return q.at[self.marker_qpos:self.marker_qpos + 3].set(goal[:3])
+
+    def with_goal(self, state, goal):
+        ps = state.pipeline_state
+        return self._state(self.pipeline_init(self._place_goal(ps.q, goal), ps.qd))
+
+    # --- step ---------------------------------------------------------------------------
+    def _ctrl(self, action):
+        a = jnp.asarray(action)
+        arm = jnp.array([a[0], a[1], 0.0, a[2], 0.0, a[3], 0.0])
+        ctrl = self._target_mid + arm * self._target_half
+        if self.has_gripper:  # a4 > 0: closed (ctrl 0); else open (ctrl 255)
+            grip = jnp.where(a[4] > 0, 0.0, 255.0)
+            ctrl = jnp.concatenate([ctrl, jnp.stack([grip, grip])])
+        return ctrl
+
+    def _step_physics(self, ps, action):
+        new = self.pipeline_step(ps, self._ctrl(action))
+        return self._pin_marker(new, ps.q[self.marker_qpos:self.marker_qpos + 7])
+
+    def _pin_marker(self, ps, marker_q):
+        m = self.marker_qpos
+        v = 6 if m else 0  # qvel address: after the cube's 6 free-joint DoFs, if there is a cube
+        q = ps.qpos.at[m:m + 7].set(marker_q)
+        qd = ps.qvel.at[v:v + 6].set(0.0)
+        return ps.replace(qpos=q, q=q, qvel=qd, qd=qd)
+
+    # --- observation pieces -------------------------------------------------------------
+    def _goal(self, ps):
+        return ps.q[self.marker_qpos:self.marker_qpos + 3]
+
+    def _eef(self, ps):  # link7 origin ("end effector" in JaxGCRL: the flange)
+        return [ps.x.pos[self._link7], ps.xd.vel[self._link7]]
+
+    def _gripper(self, ps):
+        lf, rf = self._fingers
+        width = jnp.linalg.norm(ps.x.pos[rf] - ps.x.pos[lf])[None]
+        force = 0.1 * jnp.mean(ps.qfrc_actuator[self._finger_dofs], keepdims=True)
+        return [width, force]
+
+
+class ArmReach(ArmBase):
+    """`arm_reach`: bring the link7 origin to a goal in a 0.4 m box (no cube, no fingers)."""
+
+    name = "arm_reach"
+    state_dim = 13
+    goal_indices = (7, 8, 9)  # link7 origin xyz
+    # JaxGCRL recommends episode_length 100 (unused by its runner)
+    has_gripper = False
+    marker_qpos = 0
+    goal_centre = (0.0, 0.5, 0.3)
+    goal_noise = 0.2
+
+    def __init__(self, backend: str = "mjx", panda_defaults: bool = False):
+        xml = panda_xml(
+            cube_pos=None, marker_pos=(-0.3, 0.6, 0.07), fingers=False,
+            marker_geoms='<geom name="goal_marker_geom" type="sphere" size="0.03" rgba="0.3 1 0.3 1" '
+                         'contype="0" conaffinity="0"/>',
+            world_geoms=[_pad("binA_floor", 0, 0.5, 0.2, "0 0.2 0.8 1")],
+            pairs=[("table_geom", "hand_geom")], panda_defaults=panda_defaults)
+        super().__init__(xml, backend)
+
+    def _sample_goal(self, rng, q):
+        return jnp.asarray(self.goal_centre) + self.goal_noise * jax.random.uniform(
+            rng, (3,), minval=-1.0, maxval=1.0)
+
+    def _obs(self, ps):
+        return jnp.concatenate([ps.q[7:14], *self._eef(ps), self._goal(ps)])
+
+
+class ArmCubeTask(ArmBase):
+    """Shared cube-to-goal logic of push and binpick: obs (21) = cube, joints, eef pos/vel,
+    finger width, gripper force | goal; success when the cube is within 0.1 of the goal."""
+
+    state_dim = 18
+    goal_indices = (0, 1, 2)  # cube xyz
+    # JaxGCRL recommends episode_length 150 (unused by its runner)
+    _finger_dofs = np.array([19, 20])  # finger_joint1/2 DoFs (cube 0-5, marker 6-11, arm 12-18)
+
+    def _obs(self, ps):
+        return jnp.concatenate([ps.q[0:3], ps.q[14:21], *self._eef(ps), *self._gripper(ps),
+                                self._goal(ps)])
+
+
+class ArmPush(ArmCubeTask):
+    """`arm_push_easy` / `arm_push_hard`: push the cube from pad A to pad B."""
+
+    def __init__(self, kind: str = "easy", backend: str = "mjx", panda_defaults: bool = False):
+        if kind not in ("easy", "hard"):
+            raise ValueError(f"arm_push kind {kind!r}: easy or hard")
+        self.name = f"arm_push_{kind}"
+        c, n = (0.1, 0.1) if kind == "easy" else (0.25, 0.25)
+        y = 0.6 if kind == "easy" else 0.65
+        self.cube_centre, self.cube_noise = (-c, y), n
+        self.goal_centre, self.goal_noise = (c, y, 0.03), n
+        marker = (-0.3, 0.6, 0.07) if kind == "easy" else (-0.25, 0.65, 0.07)
+        xml = panda_xml(
+            cube_pos=(-c, y, 0.07), marker_pos=marker, marker_geoms=MARKER_BOX,
+            world_geoms=[_pad("binA", -c, y, n, "0 0.2 0.8 1"), _pad("binB", c, y, n, "0.8 0 0 1")],
+            pairs=PUSH_PAIRS, panda_defaults=panda_defaults)
+        super().__init__(xml, backend)
+
+
+class ArmBinpick(ArmCubeTask):
+    """`arm_binpick_easy` / `arm_binpick_hard`: lift the cube from walled bin A into bin B."""
+
+    def __init__(self, kind: str = "easy", backend: str = "mjx", panda_defaults: bool = False):
+        if kind not in ("easy", "hard"):
+            raise ValueError(f"arm_binpick kind {kind!r}: easy or hard")
+        self.name = f"arm_binpick_{kind}"
+        if kind == "easy":
+            cube_c, cube_n, goal_c, goal_n, bin_x = -0.15, 0.07, 0.17, 0.005, 0.17
+            off, long_half, short_half, marker = 0.14, 0.145, 0.135, (-0.15, 0.6, 0.07)
+        else:
+            cube_c, cube_n, goal_c, goal_n, bin_x = -0.3, 0.15, 0.3, 0.15, 0.3
+            off, long_half, short_half, marker = 0.19, 0.195, 0.185, (-0.3, 0.6, 0.07)
+        self.cube_centre, self.cube_noise = (cube_c, 0.6), cube_n
+        self.goal_centre, self.goal_noise = (goal_c, 0.6, 0.03), goal_n
+        walls = (_walled_bin("binA", -bin_x, 0.6, off, long_half, short_half, "0 0.2 0.8 1")
+                 + _walled_bin("binB", bin_x, 0.6, off, long_half, short_half, "0.8 0 0 1"))
+        wall_names = [f"bin{b}{k}" for b in "AB" for k in range(1, 5)]
+        pairs = ([("cube_geom", "table_geom")] + [("cube_geom", w) for w in wall_names]
+                 + [("cube_geom", g) for g in HAND] + [("table_geom", g) for g in HAND]
+                 + [(g, w) for g in ("left_finger_geom", "right_finger_geom", "hand_geom")
+                    for w in wall_names]
+                 + [("left_finger_geom", "right_finger_geom")])
+        xml = panda_xml(
+            cube_pos=(cube_c, 0.6, 0.07), marker_pos=marker, marker_geoms=MARKER_BOX,
+            world_geoms=walls, pairs=pairs, impratio=10, panda_defaults=panda_defaults)
+        super().__init__(xml, backend)
+
+
+class ArmGrasp(ArmBase):
+    """`arm_grasp`: close the fingertips on opposite sides of the cube.
+
+    goal (7) = [left-tip target = cube + (0.0375, 0, 0), right-tip target = cube - (0.0375, 0, 0),
+    width 0.075], recomputed from the cube after every step and held in ghost DoFs
+    (q[7:10] marker, q[25:28] goal_right slides, q[28] goal_width slide). Success (JaxGCRL's compound rule): fingertip
+    midpoint within 0.05 of the targets' midpoint (= the cube) AND |width - 0.075| < 0.02; easy
+    (0.15, 0.05). `goal_distance` returns max(d_mid / 0.05, d_width / 0.02), so success is
+    exactly goal_distance < goal_reach_thresh = 1.0. A relabelling reward must therefore use
+    `env.goal_distance(obs) < env.goal_reach_thresh`, not a raw norm of (achieved - goal)
+    (the same holds for pusher2, whose goal_distance is the max over the two objects)."""
+
+    name = "arm_grasp"
+    state_dim = 24
+    goal_indices = tuple(range(16, 23))  # left tip xyz, right tip xyz, tip distance
+    goal_reach_thresh = 1.0  # on the normalised compound distance (see goal_distance)
+    success_easy_thresh = 2.5  # unused: success_easy is JaxGCRL's (0.15, 0.05) rule, see _state
+    # JaxGCRL recommends episode_length 100 (unused by its runner)
+    cube_centre, cube_noise = (0.0, 0.6), 0.3
+    tip_offset = 0.0375
+    width_goal = 0.075
+    success_tol = (0.05, 0.02)
+    easy_tol = (0.15, 0.05)
+    # q: cube 0-6, marker 7-13, joints 14-20, finger1 21, left tip 22, finger2 23, right tip 24
+    _finger_dofs = np.array([19, 21])  # the two finger slides (not the fingertip hinges)
+
+    def __init__(self, backend: str = "mjx", panda_defaults: bool = False):
+        marker = ('<geom name="goal_marker_geom" type="box" size="0.01 0.01 0.01" rgba="0.3 1 0.3 1" '
+                  'contype="0" conaffinity="0"/>')  # on the left target (goal_right: the right one)
+        ghost = ('<body name="goal_right" gravcomp="1">'
+                 + "".join(f'<joint name="goal_right_{a}" type="slide" axis="{ax}" armature="0.1"/>'
+                           for a, ax in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")))
+                 + '<geom name="goal_right_geom" type="box" size="0.01 0.01 0.01" rgba="0.3 1 0.3 0.5" '
+                   'contype="0" conaffinity="0"/></body>'
+                 '<body name="goal_width" pos="0 0 -1" gravcomp="1">'
+                 '<joint name="goal_width_slide" type="slide" axis="1 0 0" armature="0.1"/>'
+                 '<geom type="sphere" size="0.005" group="3" contype="0" conaffinity="0"/></body>')
+        xml = panda_xml(
+            cube_pos=(0.0, 0.6, 0.07), marker_pos=(0.0375, 0.6, 0.07), marker_geoms=marker,
+            fingertips=True, world_geoms=[_pad("binA", 0.0, 0.6, 0.3, "0 0.2 0.8 1")],
+            pairs=PUSH_PAIRS, panda_defaults=panda_defaults, ghost_bodies=[ghost])
+        super().__init__(xml, backend)
+        names = list(self.sys.link_names)
+        self._tips = (names.index("left_fingertip"), names.index("right_fingertip"))
+
+    def _home_q(self):
+        return jnp.array([*PANDA_HOME, 0.04, 0.0, 0.04, 0.0, 0.0, 0.0, 0.0, 0.0])  # + ghost goal
+
+    def _grasp_goal(self, cube):
+        off = jnp.array([self.tip_offset, 0.0, 0.0])
+        return jnp.concatenate([cube + off, cube - off, jnp.array([self.width_goal])])
+
+    def _sample_goal(self, rng, q):
+        return self._grasp_goal(q[0:3])
+
+    def _write_goal(self, ps_q, ps_qd, goal):
+        """The 7-D goal lives in ghost DoFs: marker free joint (left target), then after the arm
+        three slides (right target) and one slide (width); their velocities are zeroed."""
+        q = ps_q.at[7:10].set(goal[0:3]).at[25:29].set(goal[3:7])
+        qd = ps_qd.at[6:12].set(0.0).at[23:27].set(0.0)
+        return q, qd
+
+    def _place_goal(self, q, goal):
+        return self._write_goal(q, jnp.zeros(self.sys.qd_size()), goal)[0]
+
+    def _step_physics(self, ps, action):
+        new = self.pipeline_step(ps, self._ctrl(action))
+        # JaxGCRL: the fingertip targets follow the cube (recomputed after every step)
+        q, qd = self._write_goal(new.q, new.qd, self._grasp_goal(new.q[0:3]))
+        q = q.at[10:14].set(ps.q[10:14])  # keep the marker's orientation
+        return new.replace(qpos=q, q=q, qvel=qd, qd=qd)
+
+    def with_goal(self, state, goal):
+        ps = state.pipeline_state
+        q, qd = self._write_goal(ps.q, ps.qd, goal)
+        return self._state(self.pipeline_init(q, qd))
+
+    def _obs(self, ps):
+        lt, rt = ps.x.pos[self._tips[0]], ps.x.pos[self._tips[1]]
+        width = jnp.linalg.norm(rt - lt)[None]
+        force = 0.1 * jnp.mean(ps.qfrc_actuator[self._finger_dofs], keepdims=True)
+        goal = jnp.concatenate([ps.q[7:10], ps.q[25:29]])
+        return jnp.concatenate([ps.q[0:3], ps.q[14:21], *self._eef(ps), lt, rt, width, force, goal])
+
+    def _grasp_errors(self, obs):
+        a, g = self.achieved_goal(obs), obs[..., self.state_dim:]
+        mid = lambda v: (v[..., 0:3] + v[..., 3:6]) / 2
+        return jnp.linalg.norm(mid(a) - mid(g), axis=-1), jnp.abs(a[..., 6] - g[..., 6])
+
+    def goal_distance(self, obs):
+        d_mid, d_w = self._grasp_errors(obs)
+        return jnp.maximum(d_mid / self.success_tol[0], d_w / self.success_tol[1])
+
+    def _state(self, ps):
+        st = super()._state(ps)
+        d_mid, d_w = self._grasp_errors(st.obs)
+        easy = ((d_mid < self.easy_tol[0]) & (d_w < self.easy_tol[1])).astype(jnp.float32)
+        return st.replace(metrics={**st.metrics, "success_easy": easy})
+
+
 # ---------------------------------------------------------------------------------------
 # Registry
 # ---------------------------------------------------------------------------------------
@@ -897,6 +1650,17 @@ REGISTRY: Dict[str, Callable[..., GoalEnv]] = {
     **{f"humanoid_{m}": functools.partial(HumanoidMaze, m)
        for m in ("u_maze", "big_maze", "hardest_maze")},
     "cheetah": Cheetah,
+    "reacher": Reacher,
+    "pusher_easy": lambda backend="mjx": Pusher("easy", backend=backend),
+    "pusher_hard": lambda backend="mjx": Pusher("hard", backend=backend),
+    "pusher_reacher": PusherReacher,
+    "pusher2": Pusher2,
+    "arm_reach": ArmReach,
+    "arm_grasp": ArmGrasp,
+    "arm_push_easy": lambda backend="mjx", **kw: ArmPush("easy", backend=backend, **kw),
+    "arm_push_hard": lambda backend="mjx", **kw: ArmPush("hard", backend=backend, **kw),
+    "arm_binpick_easy": lambda backend="mjx", **kw: ArmBinpick("easy", backend=backend, **kw),
+    "arm_binpick_hard": lambda backend="mjx", **kw: ArmBinpick("hard", backend=backend, **kw),
 }
 
 

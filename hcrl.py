@@ -566,7 +566,7 @@ class TDBatch(NamedTuple):
 
 
 def sample_td_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int, goal_indices,
-                    thresh: float, her_ratio: float) -> TDBatch:
+                    thresh: float, her_ratio: float, goal_distance=None) -> TDBatch:
     """Transitions uniform over every stored step (episode ends included). With HER, a her_ratio
     fraction is drawn instead by HCRL's sampler (sample_future_indices: a t with a later stored
     step in its episode, t' = t + k, k truncated geometric) and takes g = achieved goal of s_{t'}."""
@@ -582,8 +582,12 @@ def sample_td_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: 
     obs = buf.data["obs"][row, env_idx]
     g = jnp.where(relabel[:, None], buf.data["obs"][row_f, env_idx][:, gi], obs[:, state_dim:])
     s_next = buf.data["next_obs"][row, env_idx][:, :state_dim]
+    next_obs = jnp.concatenate([s_next, g], -1)
+    # the task's own success test when it has one (arm_grasp, pusher2 are not a plain norm)
+    reward = ((goal_distance(next_obs) < thresh).astype(jnp.float32) if goal_distance is not None
+              else sparse_reward(s_next[:, gi], g, thresh))
     return TDBatch(obs=jnp.concatenate([obs[:, :state_dim], g], -1), action=buf.data["action"][row, env_idx],
-                   reward=sparse_reward(s_next[:, gi], g, thresh), next_obs=jnp.concatenate([s_next, g], -1),
+                   reward=reward, next_obs=next_obs,
                    terminated=buf.data["terminated"][row, env_idx].astype(jnp.float32), relabelled=relabel)
 
 
@@ -838,7 +842,7 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         # SAMPLE TRANSITIONS (HER: relabel a her_ratio fraction), all minibatches of the step at once
         n = updates_per_step * args.batch_size
         b = sample_td_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices,
-                            env.goal_reach_thresh, args.her_ratio or 0.0)
+                            env.goal_reach_thresh, args.her_ratio or 0.0, env.goal_distance)
         b = jax.tree.map(lambda x: x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), b)
         (params, opt), metrics = jax.lax.scan(
             baseline_update, (ts.params, ts.opt), (b, jax.random.split(k_upd, updates_per_step)))
