@@ -94,7 +94,8 @@ def test_infonce_near_zero_when_strongly_diagonal(b):
     L = 50.0 * jnp.eye(b)
     for kind in ["infonce", "infonce_bwd", "infonce_sym"]:
         assert 0 <= float(hcrl.contrastive_loss(kind, L)) < 1e-6 * b
-    assert float(hcrl.contrastive_loss("infonce", -L)) > math.log(b - 1) if b > 2 else True
+    # and large when the diagonal is strongly wrong: above the log(B) of uniform logits
+    assert float(hcrl.contrastive_loss("infonce", -L)) > math.log(b)
 
 
 def test_logsumexp_penalty_is_mean_squared_row_lse():
