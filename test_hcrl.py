@@ -322,8 +322,16 @@ def env_probe():
     return probe
 
 
+# The default suite probes one or more tasks of every family; the heavier members of the arm,
+# pusher and humanoid-maze families (25-60 s of CPU compile each) run with HCRL_ALL_ENVS=1.
+HEAVY = {"arm_push_easy", "arm_push_hard", "arm_binpick_easy", "arm_binpick_hard", "arm_grasp", "pusher_hard",
+         "pusher_reacher", "pusher2", "humanoid_u_maze", "humanoid_big_maze", "humanoid_hardest_maze"}
+
+
 @pytest.mark.parametrize("name", sorted(envs.REGISTRY))
 def test_env_invariants(name, env_probe):
+    if name in HEAVY and not os.environ.get("HCRL_ALL_ENVS"):
+        pytest.skip("heavy task: set HCRL_ALL_ENVS=1 to probe every registered task")
     env, f = env_probe(name)
     s0, obs, on, off = f(jax.random.PRNGKey(0))
     assert env.observation_size == env.state_dim + len(env.goal_indices)
