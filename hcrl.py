@@ -1018,7 +1018,7 @@ def main(args: Args) -> Dict[str, Any]:
                                "status": "running", "evals": []}
     summary_path = os.path.join(run_dir, "summary.json")
     start = time.time()
-    env_steps, compile_s, train_s, steady_s, steady_steps = 0, 0.0, 0.0, 0.0, 0
+    env_steps, compile_s, train_s, steady_steps = 0, 0.0, 0.0, 0
 
     def do_eval(params_actor, step_idx):
         k = jax.vmap(lambda k: jax.random.fold_in(k, step_idx))(k_eval)
@@ -1071,8 +1071,7 @@ def main(args: Args) -> Dict[str, Any]:
             metrics = jax.device_get(metrics)
             dt = time.time() - t0
             train_s += dt
-            steady_s += dt  # compile was timed apart above, so every epoch counts as steady
-            steady_steps += plan["env_steps_per_epoch"] * args.num_seeds
+            steady_steps += plan["env_steps_per_epoch"] * args.num_seeds  # compile timed apart: all steady
             env_steps += plan["env_steps_per_epoch"]
             bad = [m for m, v in metrics.items() if not np.all(np.isfinite(v))]
             if bad:  # NaN: say where, keep what was logged
@@ -1083,7 +1082,7 @@ def main(args: Args) -> Dict[str, Any]:
                 raise FloatingPointError(f"NaN in losses/{bad[0]} at env step {at:,} (epoch {epoch}); "
                                          f"logged results kept in {run_dir}")
             res = do_eval(ts.params["actor"], epoch + 1)
-            sps = steady_steps / steady_s
+            sps = steady_steps / train_s
             elapsed = time.time() - start
             eta = (args.num_evals - epoch - 1) * (elapsed - compile_s - prefill_s) / (epoch + 1)
             train_means = {m: np.asarray(v).mean(axis=-1) for m, v in metrics.items()}  # (seeds,)
@@ -1105,7 +1104,7 @@ def main(args: Args) -> Dict[str, Any]:
         total_s = time.time() - start
         summary.update(
             status="done", env_steps=env_steps, compile_s=compile_s, prefill_s=prefill_s, train_s=train_s,
-            wall_s=total_s, steady_sps=steady_steps / steady_s if steady_s else None,
+            wall_s=total_s, steady_sps=steady_steps / train_s if train_s else None,
             end_to_end_sps=env_steps * args.num_seeds / total_s,
             final={m: {"per_seed": v.tolist(), "mean": float(v.mean()), "std": float(v.std())}
                    for m, v in res.items()})
