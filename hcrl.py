@@ -24,7 +24,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
-from typing import Any, Dict, Literal, NamedTuple, Optional
+from typing import Any, Dict, Literal, NamedTuple, Optional, Tuple
 
 import flax
 import flax.linen as nn
@@ -122,6 +122,8 @@ class Args:
     """temperature (hcrl, crl, sac): Table 1; JaxGCRL's SAC hard-codes 3e-4 too"""
     num_seeds: int = 1
     """independent seeds trained at once with vmap; results per seed and as mean/std"""
+    update_unroll: int = 1
+    """minibatch updates per iteration of the compiled update loop (speed only, same maths)"""
 
     # Baselines (BASELINE sac/td3: unset = the JaxGCRL default of the chosen --algo)
     tau: Optional[float] = None
@@ -184,7 +186,7 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
                 if getattr(args, name) < 0:
                     errors.append(f"{flag(name)} {getattr(args, name)} must be >= 0")
     positive = ["num_envs", "num_eval_envs", "batch_size", "unroll_length", "num_evals", "num_seeds",
-                "total_env_steps", "intermediate_dim", "repr_dim", "hidden_dim", "max_replay_size"]
+                "total_env_steps", "intermediate_dim", "repr_dim", "hidden_dim", "max_replay_size", "update_unroll"]
     for name in positive:
         if getattr(args, name) <= 0:
             errors.append(f"--{name.replace('_', '-')} {getattr(args, name)} must be positive")
@@ -525,6 +527,18 @@ def crl_loss(critic, nets: Nets, args: Args, b: Batch):
     return critic_objective(args, logits), contrastive_metrics(logits)
 
 
+def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
+    """The encoders a stage's loss has a gradient into. Each stage's Adam runs over these only:
+    an encoder the loss does not reach has zero gradient, zero moments and a zero Adam step,
+    so skipping it changes nothing but the kernel count (test: the gradients themselves)."""
+    if args.algo == "crl":
+        return ("psi1", "phi2")
+    if stage == "stage1":
+        return ("psi1", "psi2")
+    first = {"state_goal": ("psi2",), "stop_grad": ()}.get(args.ablation, ("psi1",))
+    return first + ("phi1", "phi2")
+
+
 def score(critic, nets: Nets, args: Args, s, a, g):
     """The actor's objective f(phi1(psi1(s, a)), phi2(g)) per pair (CRL: f(psi(s, a), phi(g)))."""
     x = nets.psi1.apply(critic["psi1"], sa(s, a))
@@ -551,22 +565,17 @@ def alpha_loss(log_alpha, log_prob, target_entropy):
 # =========================================================================================
 # BASELINE sac/td3: sparse reward, HER relabelling, TD targets and losses (SAC, TD3)
 # =========================================================================================
-def sparse_reward(achieved, goal, thresh):
-    """r = 1[||achieved - goal|| < thresh], the env's success test; `achieved` is of the NEXT state."""
-    return (jnp.linalg.norm(achieved - goal, axis=-1) < thresh).astype(jnp.float32)
-
-
 class TDBatch(NamedTuple):
     obs: jax.Array  # concat(s_t, g): g the commanded goal or, relabelled, a future achieved goal
     action: jax.Array
-    reward: jax.Array  # sparse_reward(achieved goal of s_{t+1}, g)
+    reward: jax.Array  # 1[goal_distance(s_{t+1}, g) < thresh]: the task's success test, next state
     next_obs: jax.Array  # concat(s_{t+1}, g), s_{t+1} before any auto-reset
     terminated: jax.Array  # 1.0: no bootstrap; a time-limit truncation still bootstraps
     relabelled: jax.Array  # bool: g came from HER
 
 
 def sample_td_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int, goal_indices,
-                    thresh: float, her_ratio: float, goal_distance=None) -> TDBatch:
+                    thresh: float, her_ratio: float, goal_distance) -> TDBatch:
     """Transitions uniform over every stored step (episode ends included). With HER, a her_ratio
     fraction is drawn instead by HCRL's sampler (sample_future_indices: a t with a later stored
     step in its episode, t' = t + k, k truncated geometric) and takes g = achieved goal of s_{t'}."""
@@ -583,9 +592,8 @@ def sample_td_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: 
     g = jnp.where(relabel[:, None], buf.data["obs"][row_f, env_idx][:, gi], obs[:, state_dim:])
     s_next = buf.data["next_obs"][row, env_idx][:, :state_dim]
     next_obs = jnp.concatenate([s_next, g], -1)
-    # the task's own success test when it has one (arm_grasp, pusher2 are not a plain norm)
-    reward = ((goal_distance(next_obs) < thresh).astype(jnp.float32) if goal_distance is not None
-              else sparse_reward(s_next[:, gi], g, thresh))
+    # the task's own success test (for arm_grasp and pusher2 it is not a plain norm)
+    reward = (goal_distance(next_obs) < thresh).astype(jnp.float32)
     return TDBatch(obs=jnp.concatenate([obs[:, :state_dim], g], -1), action=buf.data["action"][row, env_idx],
                    reward=reward, next_obs=next_obs,
                    terminated=buf.data["terminated"][row, env_idx].astype(jnp.float32), relabelled=relabel)
@@ -696,10 +704,11 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             critic = {"psi1": critic["psi1"], "phi2": critic["phi2"]}
         params = {"critic": critic, "actor": nets.actor.init(k_actor, jnp.zeros((1, state_dim + goal_dim))),
                   "log_alpha": jnp.zeros(())}
-        opt = {"stage1": adam["critic"].init(critic), "actor": adam["actor"].init(params["actor"]),
+        reach = lambda stage: {n: critic[n] for n in critic_reach(args, stage)}  # noqa: E731
+        opt = {"stage1": adam["critic"].init(reach("stage1")), "actor": adam["actor"].init(params["actor"]),
                "alpha": adam["alpha"].init(params["log_alpha"])}
         if args.algo == "hcrl":
-            opt["stage2"] = adam["critic"].init(critic)
+            opt["stage2"] = adam["critic"].init(reach("stage2"))
         if args.algo in BASELINES:  # BASELINE sac/td3: twin Q(o, a) and target copies, no encoders
             k_q1, k_q2 = jax.random.split(k_psi1)
             x = jnp.zeros((1, state_dim + goal_dim + env.action_size))
@@ -750,9 +759,11 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         critic, metrics = params["critic"], {}
 
         def step(loss_fn, opt_name, critic):
-            (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(critic, nets, args, b)
+            sub = {n: critic[n] for n in critic_reach(args, opt_name)}  # the rest is a constant here
+            (loss, m), grads = jax.value_and_grad(
+                lambda sub: loss_fn({**critic, **sub}, nets, args, b), has_aux=True)(sub)
             upd, opt[opt_name] = adam["critic"].update(grads, opt[opt_name])
-            return optax.apply_updates(critic, upd), loss, m
+            return {**critic, **optax.apply_updates(sub, upd)}, loss, m
 
         if args.algo == "hcrl":
             # STAGE 1: (s, a) against future states, Eq. (8)
@@ -789,7 +800,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         b = sample_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices)
         b = jax.tree.map(lambda x: x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), b)
         (params, opt), metrics = jax.lax.scan(
-            update, (ts.params, ts.opt), (b, jax.random.split(k_actor, updates_per_step)))
+            update, (ts.params, ts.opt), (b, jax.random.split(k_actor, updates_per_step)),
+            unroll=args.update_unroll)
         ts = ts._replace(params=params, opt=opt, key=key)
         return ts, jax.tree.map(jnp.mean, metrics)
 
@@ -845,7 +857,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
                             env.goal_reach_thresh, args.her_ratio or 0.0, env.goal_distance)
         b = jax.tree.map(lambda x: x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), b)
         (params, opt), metrics = jax.lax.scan(
-            baseline_update, (ts.params, ts.opt), (b, jax.random.split(k_upd, updates_per_step)))
+            baseline_update, (ts.params, ts.opt), (b, jax.random.split(k_upd, updates_per_step)),
+            unroll=args.update_unroll)
         ts = ts._replace(params=params, opt=opt, key=key)
         return ts, jax.tree.map(jnp.mean, metrics)
 
@@ -883,6 +896,15 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
 # =========================================================================================
 # MAIN: seeding, logging, the loop over evaluations, checkpoints, the summary
 # =========================================================================================
+def over_seeds(f, num_seeds: int):
+    """f over a leading seed axis: vmap for several seeds. A single seed runs unbatched (the
+    axis is dropped and restored), so env_step's lax.cond stays a branch that resets only when
+    an env ended; under vmap it becomes a select that computes the reset at every step."""
+    if num_seeds > 1:
+        return jax.vmap(f)
+    return lambda *xs: jax.tree.map(lambda y: y[None], f(*jax.tree.map(lambda x: x[0], xs)))
+
+
 def run_plan(args: Args) -> Dict[str, int]:
     """Exact step accounting: prefill, then num_evals epochs of equal length; >= total_env_steps."""
     per_unroll = args.num_envs * args.unroll_length
@@ -1002,10 +1024,12 @@ def main(args: Args) -> Dict[str, Any]:
     # Seeding: one key per seed, split by name so no stream is reused.
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
     k_train, k_eval = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
-    vinit = jax.jit(jax.vmap(train.init))
-    vprefill = jax.jit(jax.vmap(lambda ts: train.prefill(ts, plan["prefill_unrolls"])), donate_argnums=0)
-    vepoch = jax.jit(jax.vmap(lambda ts: train.train_epoch(ts, plan["steps_per_epoch"])), donate_argnums=0)
-    veval = jax.jit(jax.vmap(train.evaluate))
+    vinit = jax.jit(over_seeds(train.init, args.num_seeds))
+    vprefill = jax.jit(over_seeds(lambda ts: train.prefill(ts, plan["prefill_unrolls"]), args.num_seeds),
+                       donate_argnums=0)
+    vepoch = jax.jit(over_seeds(lambda ts: train.train_epoch(ts, plan["steps_per_epoch"]), args.num_seeds),
+                     donate_argnums=0)
+    veval = jax.jit(over_seeds(train.evaluate, args.num_seeds))
 
     ts = vinit(k_train)
     if args.load_model:

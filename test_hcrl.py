@@ -165,6 +165,19 @@ def test_stage2_gradient_flow(ablation, reached, untouched):
     assert all(g[n] == 0.0 for n in untouched), g
 
 
+@pytest.mark.parametrize("argv", [[], ["--ablation", "stop_grad"], ["--ablation", "state_goal"],
+                                  ["--goal-sampling", "fixed"], ["--algo", "crl"]])
+def test_each_stage_optimiser_covers_exactly_the_encoders_its_loss_reaches(argv):
+    """critic_reach decides which encoders each stage's Adam updates: it must equal the set
+    with a non-zero gradient, or a stage would silently skip (or waste work on) an encoder."""
+    args, train, ts, b = nets_and_batch(argv)
+    stages = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
+    for stage, loss_fn in stages.items():
+        g = grad_norms(loss_fn, ts.params["critic"], train.nets, args, b)
+        assert {n for n, v in g.items() if v > 0} == set(hcrl.critic_reach(args, stage)), (stage, g)
+        assert set(ts.opt[stage][0].mu) == set(hcrl.critic_reach(args, stage))  # Adam's moments
+
+
 def test_stage1_touches_only_psi():
     args, train, ts, b = nets_and_batch()
     g = grad_norms(hcrl.stage1_loss, ts.params["critic"], train.nets, args, b)
@@ -427,6 +440,14 @@ def test_two_seeds_in_one_process(tmp_path):
     assert len(summary["final"]["success_rate"]["per_seed"]) == 2
     a, b = [r for r in rows if r["env_steps"] == rows[-1]["env_steps"]]
     assert a["actor_loss"] != b["actor_loss"]  # independent seeds, not copies
+    # one seed alone runs unbatched (over_seeds); it must train as the same seed does in a batch
+    _, alone, _ = run_cli(tmp_path / "alone", "--seed", "7")
+    batched = [r for r in rows if int(r["seed"]) == 7]
+    assert len(alone) == len(batched) == 2 and "stage2_loss" in alone[0]
+    for x, y in zip(alone, batched):
+        for k in ("critic_loss", "stage1_loss", "stage2_loss", "actor_loss", "final_dist"):
+            if k in x:
+                np.testing.assert_allclose(float(x[k]), float(y[k]), rtol=1e-3, atol=1e-4, err_msg=k)
 
 
 def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
@@ -597,11 +618,15 @@ def td_buffer(num_envs=3, steps=90, cap=60, seed=0):
     return buf
 
 
+def plain_distance(obs):  # td_buffer's goal test: state_dim 2, goal = state[0:2]
+    return jnp.linalg.norm(obs[:, :2] - obs[:, 2:], axis=-1)
+
+
 def test_her_relabels_with_future_goals_of_the_same_episode():
     buf = td_buffer()
     n, ratio, thresh = 20_000, 0.3, 0.5
-    b = jax.jit(hcrl.sample_td_batch, static_argnums=(2, 3, 4, 5, 6, 7))(
-        buf, jax.random.PRNGKey(0), n, 0.9, 2, (0, 1), thresh, ratio)
+    b = jax.jit(hcrl.sample_td_batch, static_argnums=(2, 3, 4, 5, 6, 7, 8))(
+        buf, jax.random.PRNGKey(0), n, 0.9, 2, (0, 1), thresh, ratio, plain_distance)
     obs, nxt, g, rel = (np.asarray(x) for x in (b.obs, b.next_obs, b.obs[:, 2:], b.relabelled))
     r = np.asarray(b.reward)
     # the relabel ratio: binomial, 5 standard deviations
@@ -623,7 +648,7 @@ def test_her_relabels_with_future_goals_of_the_same_episode():
 
 
 def test_td_batch_without_her_keeps_commanded_goals():
-    b = hcrl.sample_td_batch(td_buffer(), jax.random.PRNGKey(1), 500, 0.9, 2, (0, 1), 0.5, 0.0)
+    b = hcrl.sample_td_batch(td_buffer(), jax.random.PRNGKey(1), 500, 0.9, 2, (0, 1), 0.5, 0.0, plain_distance)
     assert not np.asarray(b.relabelled).any() and float(np.asarray(b.reward).max()) == 0.0
     obs = np.asarray(b.obs)
     np.testing.assert_array_equal(obs[:, 2], -50 - obs[:, 1])
@@ -635,7 +660,7 @@ def test_target_networks_move_by_tau(algo):
     policy_delay-th update, the actor's target too; in between, neither target nor actor moves)."""
     env, args, train, ts = td_setup(algo, ["--tau", "0.1"])
     ts = train.prefill(ts, 3)
-    b = hcrl.sample_td_batch(ts.buffer, jax.random.PRNGKey(2), 12, 0.9, 4, (0, 1), 0.1, 0.0)
+    b = hcrl.sample_td_batch(ts.buffer, jax.random.PRNGKey(2), 12, 0.9, 4, (0, 1), 0.1, 0.0, env.goal_distance)
     params = dict(ts.params, target=perturbed(ts.params["target"], 3))
     carry = (params, ts.opt)
     update = jax.jit(train.update)

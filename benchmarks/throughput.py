@@ -9,14 +9,15 @@
 """
 
 import argparse
+import collections
 import dataclasses
 import json
 import os
+import re
 import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -24,7 +25,8 @@ import envs  # noqa: E402
 import hcrl  # noqa: E402
 
 
-def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, repeats=10):
+def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, repeats=10,
+                compile_only=False):
     env = envs.make_env(env_name, backend=backend)
 
     @jax.jit
@@ -39,6 +41,9 @@ def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=10
 
     t0 = time.time()
     es = jax.jit(hcrl.env_reset, static_argnums=(0, 2))(env, jax.random.PRNGKey(0), num_envs)
+    if compile_only:  # fills the persistent cache (--cache) for a later timing run
+        rollout.lower(es, jax.random.PRNGKey(1)).compile()
+        return {"env": env_name, "num_envs": num_envs, "compile_s": time.time() - t0}
     es, key = jax.block_until_ready(rollout(es, jax.random.PRNGKey(1)))  # warm-up: compile once
     compile_s = time.time() - t0
     es, key = jax.block_until_ready(rollout(es, key))  # the state type we time is now step's
@@ -76,7 +81,8 @@ def breakdown(env_name, algo, num_envs, extra):
     b = sample(ts.buffer, jax.random.PRNGKey(1))
     b = jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
     keys = jax.random.split(jax.random.PRNGKey(2), tr.updates_per_step)
-    updates = jax.jit(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k))[0])
+    unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
+    updates = jax.jit(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)[0])
     step = jax.jit(lambda ts: tr.train_epoch(ts, 1)[0])
     out = {"env": env_name, "algo": algo, "num_envs": num_envs, "updates_per_step": tr.updates_per_step,
            "env_steps_per_step": num_envs * args.unroll_length,
@@ -85,8 +91,77 @@ def breakdown(env_name, algo, num_envs, extra):
            "updates_s": timed(updates, ts.params, ts.opt, b, keys),
            "training_step_s": timed(step, ts)}
     out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
+    ops = loop_body_ops(updates.lower(ts.params, ts.opt, b, keys).compile().as_text())
+    out["kernels_per_update"] = sum(ops.values()) / getattr(args, "update_unroll", 1)  # ops of one loop iteration
+    out["loop_body_ops"] = ops
     out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]
     return out
+
+
+TRIVIAL_OPS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
+
+
+def loop_body_ops(hlo_text):
+    """Op counts of the largest while-loop body of an optimised HLO module (the update scan):
+    on a GPU each op left after fusion (fusion, custom-call gemm, copy, ...) is one kernel."""
+    comps, cur = {}, None
+    for line in hlo_text.splitlines():
+        head = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if head:
+            cur = comps.setdefault(head.group(1), [])
+        elif line.startswith("}"):
+            cur = None
+        elif cur is not None:
+            cur.append(line)
+    bodies = [m for lines in comps.values() for line in lines for m in re.findall(r"body=%?([\w.\-]+)", line)]
+    if not bodies:
+        return {}
+    ops = collections.Counter()
+    for line in comps[max(bodies, key=lambda b: len(comps.get(b, [])))]:
+        m = re.search(r"= \S+ ([a-z\-]+)\(", line) or re.search(r"= \([^=]*\) ([a-z\-]+)\(", line)
+        if m and m.group(1) not in TRIVIAL_OPS:
+            ops[m.group(1)] += 1
+    return dict(ops)
+
+
+def updates_only(env_name, algo, num_envs, extra, variants):
+    """Only the scan of one training step's minibatch updates, for each variant of the update
+    (e.g. update_unroll=4) on the same replay: one prefill, so one env compile for all of them."""
+    env = envs.make_env(env_name)
+    base = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
+    base = dataclasses.replace(base, energy=env.energy if base.energy == "auto" else base.energy)
+    tr = hcrl.make_train(base, env)
+    ts = jax.jit(tr.prefill, static_argnums=1)(jax.jit(tr.init)(jax.random.PRNGKey(0)), 17)
+    n = tr.updates_per_step * base.batch_size
+    b = hcrl.sample_batch(ts.buffer, jax.random.PRNGKey(1), n, base.discounting, env.state_dim, env.goal_indices)
+    b = jax.tree.map(lambda x: x.reshape((tr.updates_per_step, base.batch_size) + x.shape[1:]), b)
+    keys = jax.random.split(jax.random.PRNGKey(2), tr.updates_per_step)
+    out = []
+    for variant in variants:
+        args = dataclasses.replace(base, **variant)
+        trv = hcrl.make_train(args, env)
+        unroll = getattr(args, "update_unroll", 1)
+        updates = jax.jit(lambda p, o, b, k: jax.lax.scan(trv.update, (p, o), (b, k), unroll=unroll)[0])
+        s = timed(updates, ts.params, ts.opt, b, keys)
+        ops = loop_body_ops(updates.lower(ts.params, ts.opt, b, keys).compile().as_text())
+        out.append({"env": env_name, "algo": algo, "num_envs": num_envs, "variant": variant, "updates_s": s,
+                    "per_update_us": 1e6 * s / tr.updates_per_step,
+                    "kernels_per_update": sum(ops.values()) / unroll, "loop_body_ops": ops})
+        print(json.dumps(out[-1]), flush=True)
+    return out
+
+
+def seeds_step(env_name, algo, num_envs, extra, num_seeds):
+    """One training step of num_seeds seeds, batched as hcrl.main batches them: aggregate env steps/s."""
+    env = envs.make_env(env_name)
+    args = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
+    args = dataclasses.replace(args, energy=env.energy if args.energy == "auto" else args.energy)
+    tr = hcrl.make_train(args, env)
+    keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
+    ts = jax.jit(hcrl.over_seeds(lambda k: tr.prefill(tr.init(k), 17), num_seeds))(keys)
+    step_s = timed(jax.jit(hcrl.over_seeds(lambda ts: tr.train_epoch(ts, 1)[0], num_seeds)), ts, repeats=3)
+    return {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds, "training_step_s": step_s,
+            "aggregate_sps": num_seeds * num_envs * args.unroll_length / step_s}
 
 
 def peak_memory_gb():
@@ -107,9 +182,18 @@ def train(env_name, algo, num_envs, total_env_steps, num_evals, num_seeds, extra
                                                                          "episode_length", "max_replay_size")}}
 
 
+def parse_kv(kv):
+    """'name=value' with a JSON value where it parses (numbers, true/false), else the string."""
+    k, v = kv.split("=", 1)
+    try:
+        return k, json.loads(v)
+    except json.JSONDecodeError:
+        return k, v
+
+
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--env", default="ant")
+    p.add_argument("--env", default="ant", help="a task, a comma-separated list, or 'all'")
     p.add_argument("--backend", default="mjx")
     p.add_argument("--num-envs", type=int, nargs="+", default=[256])
     p.add_argument("--algos", nargs="+", default=["hcrl"])
@@ -119,21 +203,28 @@ def main():
     p.add_argument("--num-evals", type=int, default=10)
     p.add_argument("--num-seeds", type=int, default=1)
     p.add_argument("--set", nargs="*", default=[], help="extra Args fields, name=value (python literal)")
+    p.add_argument("--repeats", type=int, default=10, help="timed calls per env-only figure")
+    p.add_argument("--seeds-step", type=int, nargs="*", default=[],
+                   help="time one training step of the vmapped trainer (as hcrl.main runs it) per seed count")
+    p.add_argument("--updates-only", nargs="*", default=None, metavar="K=V[,K=V]",
+                   help="time only the update scan, once per variant of Args fields ('' = as --set)")
+    p.add_argument("--compile-only", action="store_true",
+                   help="only compile the env-only rollouts (with --cache: precompile in parallel processes)")
+    p.add_argument("--cache", default="", help="persistent compilation cache directory")
     p.add_argument("--out", default="bench.json")
     a = p.parse_args()
-    extra = {}
-    for kv in a.set:
-        k, v = kv.split("=", 1)
-        try:
-            extra[k] = json.loads(v)
-        except json.JSONDecodeError:
-            extra[k] = v
+    if a.cache:  # compile times then measure cache loads: the sweep reports them as such
+        jax.config.update("jax_compilation_cache_dir", a.cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+        jax.config.update("jax_explain_cache_misses", True)  # logs each miss with its key
+    names = sorted(envs.REGISTRY) if a.env == "all" else a.env.split(",")
+    extra = dict(parse_kv(kv) for kv in a.set)
     result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
               "versions": hcrl.versions(), "ceiling": [], "train": [], "breakdown": [],
               "xla_flags": os.environ.get("XLA_FLAGS", "")}
-    for name in a.env.split(","):  # several tasks: --env ant,ant_ball
+    for name in names:  # several tasks: --env ant,ant_ball
         for n in a.num_envs if not a.skip_ceiling else []:
-            result["ceiling"].append(env_ceiling(name, a.backend, n))
+            result["ceiling"].append(env_ceiling(name, a.backend, n, repeats=a.repeats, compile_only=a.compile_only))
             print(json.dumps(result["ceiling"][-1]), flush=True)
             with open(a.out, "w") as f:  # partial results survive a time-out
                 json.dump(result, f, indent=1)
@@ -142,6 +233,18 @@ def main():
             for n in a.num_envs:
                 result["breakdown"].append(breakdown(a.env, algo, n, extra))
                 print(json.dumps(result["breakdown"][-1]), flush=True)
+    if a.updates_only is not None:
+        variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
+        for algo in a.algos:
+            for n in a.num_envs:
+                result["updates"] = result.get("updates", []) + updates_only(a.env, algo, n, extra, variants)
+    for num_seeds in a.seeds_step:
+        for algo in a.algos:
+            for n in a.num_envs:
+                result["seeds"] = result.get("seeds", []) + [seeds_step(a.env, algo, n, extra, num_seeds)]
+                print(json.dumps(result["seeds"][-1]), flush=True)
+                with open(a.out, "w") as f:
+                    json.dump(result, f, indent=1)
     if a.train_steps:
         for algo in a.algos:
             for n in a.num_envs:
@@ -152,11 +255,12 @@ def main():
         json.dump(result, f, indent=1)
     print(f"\n{'what':<28}{'num_envs':>9}{'env steps/s':>14}{'compile s':>11}{'wall s':>9}{'success':>9}")
     for c in result["ceiling"]:
-        print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{c['env_steps_per_s']:>14,.0f}{c['compile_s']:>11.1f}")
+        sps = f"{c['env_steps_per_s']:>14,.0f}" if "env_steps_per_s" in c else f"{'-':>14}"
+        print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{sps}{c['compile_s']:>11.1f}")
     for r in result["breakdown"]:
         print(f"breakdown {r['algo']} {r['env']} x{r['num_envs']}: collect {r['collect_s'] * 1e3:.0f} ms, sample "
               f"{r['sample_s'] * 1e3:.0f} ms, {r['updates_per_step']} updates {r['updates_s'] * 1e3:.0f} ms "
-              f"({r['per_update_us']:.0f} us each), whole step {r['training_step_s'] * 1e3:.0f} ms "
+              f"({r['per_update_us']:.0f} us each, {r['kernels_per_update']:.0f} kernels), whole step {r['training_step_s'] * 1e3:.0f} ms "
               f"= {r['implied_sps']:,.0f} env steps/s")
     for r in result["train"]:
         print(f"{r['algo'] + ' x' + str(r['num_seeds']) + ' ' + r['env']:<28}{r['num_envs']:>9}{r['steady_sps']:>14,.0f}"
