@@ -336,7 +336,7 @@ def env_probe():
 
 
 # The default suite probes one or more tasks of every family; the heavier members of the arm,
-# pusher and humanoid-maze families (25-60 s of CPU compile each) run with HCRL_ALL_ENVS=1.
+# pusher and humanoid-maze families (70-150 s of CPU compile each) run with HCRL_ALL_ENVS=1.
 HEAVY = {"arm_push_easy", "arm_push_hard", "arm_binpick_easy", "arm_binpick_hard", "arm_grasp", "pusher_hard",
          "pusher_reacher", "pusher2", "humanoid_u_maze", "humanoid_big_maze", "humanoid_hardest_maze"}
 

@@ -68,19 +68,30 @@ def timed(f, *xs, repeats=5):
     return float(np.median(times))
 
 
-def breakdown(env_name, algo, num_envs, extra):
-    """Where one training step's time goes: collecting the unroll, sampling every minibatch,
-    and the scan of updates (all stages), each jitted and timed on its own after a warm-up."""
+def trainer(env_name, algo, num_envs, extra):
+    """The task, its validated Args (as the CLI would resolve them) and the trainer."""
     env = envs.make_env(env_name)
     args = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
     args = dataclasses.replace(args, energy=env.energy if args.energy == "auto" else args.energy)
-    tr = hcrl.make_train(args, env)
+    return env, args, hcrl.make_train(args, env)
+
+
+def replay_and_minibatches(env, args, tr):
+    """A state after 17 prefill unrolls (past min_replay_size), one training step's minibatches
+    drawn from it as the trainer draws them, and their actor keys."""
     ts = jax.jit(tr.prefill, static_argnums=1)(jax.jit(tr.init)(jax.random.PRNGKey(0)), 17)
     n = tr.updates_per_step * args.batch_size
     sample = jax.jit(lambda buf, k: hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.goal_indices))
     b = sample(ts.buffer, jax.random.PRNGKey(1))
     b = jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
-    keys = jax.random.split(jax.random.PRNGKey(2), tr.updates_per_step)
+    return ts, sample, b, jax.random.split(jax.random.PRNGKey(2), tr.updates_per_step)
+
+
+def breakdown(env_name, algo, num_envs, extra):
+    """Where one training step's time goes: collecting the unroll, sampling every minibatch,
+    and the scan of updates (all stages), each jitted and timed on its own after a warm-up."""
+    env, args, tr = trainer(env_name, algo, num_envs, extra)
+    ts, sample, b, keys = replay_and_minibatches(env, args, tr)
     unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
     updates = jax.jit(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)[0])
     step = jax.jit(lambda ts: tr.train_epoch(ts, 1)[0])
@@ -127,15 +138,8 @@ def loop_body_ops(hlo_text):
 def updates_only(env_name, algo, num_envs, extra, variants):
     """Only the scan of one training step's minibatch updates, for each variant of the update
     (e.g. update_unroll=4) on the same replay: one prefill, so one env compile for all of them."""
-    env = envs.make_env(env_name)
-    base = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
-    base = dataclasses.replace(base, energy=env.energy if base.energy == "auto" else base.energy)
-    tr = hcrl.make_train(base, env)
-    ts = jax.jit(tr.prefill, static_argnums=1)(jax.jit(tr.init)(jax.random.PRNGKey(0)), 17)
-    n = tr.updates_per_step * base.batch_size
-    b = hcrl.sample_batch(ts.buffer, jax.random.PRNGKey(1), n, base.discounting, env.state_dim, env.goal_indices)
-    b = jax.tree.map(lambda x: x.reshape((tr.updates_per_step, base.batch_size) + x.shape[1:]), b)
-    keys = jax.random.split(jax.random.PRNGKey(2), tr.updates_per_step)
+    env, base, tr = trainer(env_name, algo, num_envs, extra)
+    ts, _, b, keys = replay_and_minibatches(env, base, tr)
     out = []
     for variant in variants:
         args = dataclasses.replace(base, **variant)
@@ -153,10 +157,7 @@ def updates_only(env_name, algo, num_envs, extra, variants):
 
 def seeds_step(env_name, algo, num_envs, extra, num_seeds):
     """One training step of num_seeds seeds, batched as hcrl.main batches them: aggregate env steps/s."""
-    env = envs.make_env(env_name)
-    args = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
-    args = dataclasses.replace(args, energy=env.energy if args.energy == "auto" else args.energy)
-    tr = hcrl.make_train(args, env)
+    env, args, tr = trainer(env_name, algo, num_envs, extra)
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     ts = jax.jit(hcrl.over_seeds(lambda k: tr.prefill(tr.init(k), 17), num_seeds))(keys)
     step_s = timed(jax.jit(hcrl.over_seeds(lambda ts: tr.train_epoch(ts, 1)[0], num_seeds)), ts, repeats=3)
