@@ -2,7 +2,7 @@
 per task (each in its own process, as a user runs it), with the task's own defaults for energy
 and episode length except where the tiny size needs a shorter one. Writes a JSON table.
 
-    python benchmarks/every_task.py --out every_task.json              # CPU: tiny sizes, ~1 min a task
+    python benchmarks/every_task.py --jobs 2 --out every_task.json   # CPU, tiny sizes: 2-3 min a task, ~14 an arm task
     python benchmarks/every_task.py --tasks ant,arm_push_easy --num-envs 256 --total-env-steps 200000
 """
 import argparse
@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -36,7 +37,7 @@ def run(name):
         cmd = [sys.executable, os.path.join(ROOT, "hcrl.py"), "--env", name, "--algo", a.algo,
                "--num-envs", str(a.num_envs), "--num-eval-envs", str(a.num_envs),
                "--total-env-steps", str(a.total_env_steps), "--num-evals", "2", "--logdir", logdir]
-        if tiny:  # sizes that a 2-core CPU runs in about a minute
+        if tiny:  # sizes a 2-core CPU runs in minutes
             cmd += ["--episode-length", str(a.episode_length), "--batch-size", "19", "--unroll-length", "5",
                     "--min-replay-size", "20", "--max-replay-size", "60", "--hidden-dim", "16"]
         t0 = time.time()
@@ -50,13 +51,16 @@ def run(name):
         if proc.returncode:
             row["stderr_tail"] = proc.stderr[-2000:]
     print(json.dumps({k: v for k, v in row.items() if k != "cmd"}), flush=True)
+    with lock:  # the table so far survives an interrupted sweep
+        done.append(row)
+        with open(a.out, "w") as f:
+            json.dump(done, f, indent=1)
     return row
 
 
+lock, done = threading.Lock(), []
 with concurrent.futures.ThreadPoolExecutor(a.jobs) as pool:
     rows = list(pool.map(run, names))
-with open(a.out, "w") as f:
-    json.dump(rows, f, indent=1)
 ok = [r for r in rows if r["rc"] == 0 and r.get("status") == "done"]
 print(f"{len(ok)} of {len(rows)} tasks trained and evaluated through the CLI")
 sys.exit(0 if len(ok) == len(rows) else 1)

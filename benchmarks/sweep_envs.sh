@@ -1,28 +1,30 @@
 #!/bin/bash
-# Env-only ceiling of every registered task (BENCHMARKS.md §1c). Compiling dominates, so the
-# rollouts are compiled first by parallel processes into a persistent cache; then one process
-# times the tasks one after another, so only one measurement uses the GPU at a time.
+# Env-only ceiling of every registered task (BENCHMARKS.md §1c). Compiling dominates, so one
+# worker process per task compiles its rollouts in parallel with the others; when all have
+# compiled, they time one after another under a file lock, so one measurement at a time uses
+# the GPU and no worker is compiling meanwhile.
 #   OUT=sweep bash benchmarks/sweep_envs.sh            (every task, 256 and 1024 envs)
 #   TASKS="ant cheetah" SIZES="256" bash benchmarks/sweep_envs.sh
-# Writes $OUT/compile.json and compile.log (the parallel phase) and $OUT/ceiling.json.
+# Writes $OUT/ceiling.json (all tasks) and $OUT/workers.log.
 set -u
 OUT=${OUT:-sweep}
-CACHE=${CACHE:-/tmp/hcrl_sweep_cache}
-P=${P:-16}
 SIZES=${SIZES:-256 1024}
 TASKS=${TASKS:-$(python3 -c "import envs; print(' '.join(sorted(envs.REGISTRY)))" 2>/dev/null | tail -n 1)}
-WORK=$(mktemp -d)
+N=$(echo $TASKS | wc -w)
+SYNC=$(mktemp -d)
 mkdir -p "$OUT"
 t0=$(date +%s)
-printf '%s\n' $TASKS | XLA_PYTHON_CLIENT_PREALLOCATE=false xargs -P "$P" -I{} sh -c \
-  "python3 benchmarks/throughput.py --env {} --num-envs $SIZES --compile-only --cache $CACHE --out $WORK/{}.json > $WORK/{}.log 2>&1 || echo 'compile failed: {}'"
-echo "parallel compile: $(( $(date +%s) - t0 )) s"
-cat "$WORK"/*.log > "$OUT/compile.log"
-python3 - "$WORK" "$OUT/compile.json" <<'PY'
+# every worker must run at once (-P N): each waits for all the others before timing
+printf '%s\n' $TASKS | XLA_PYTHON_CLIENT_PREALLOCATE=false xargs -P "$N" -I{} sh -c \
+  "python3 benchmarks/throughput.py --env {} --num-envs $SIZES --repeats 5 --sync-dir $SYNC --workers $N --out $SYNC/{}.json > $SYNC/{}.log 2>&1 || { echo 'worker failed: {}'; touch $SYNC/compiled_failed_{}; }"
+cat "$SYNC"/*.log > "$OUT/workers.log"
+python3 - "$SYNC" "$OUT/ceiling.json" <<'PY'
 import glob, json, sys
-rows = [c for f in sorted(glob.glob(sys.argv[1] + "/*.json")) for c in json.load(open(f))["ceiling"]]
-json.dump(rows, open(sys.argv[2], "w"), indent=1)
+runs = [json.load(open(f)) for f in sorted(glob.glob(sys.argv[1] + "/*.json"))]
+out = {k: runs[0][k] for k in ("device", "jax", "date", "versions")} if runs else {}
+out["ceiling"] = [c for r in runs for c in r["ceiling"]]
+json.dump(out, open(sys.argv[2], "w"), indent=1)
+for c in out["ceiling"]:
+    print(f"{c['env']:<24}{c['num_envs']:>6}{c['env_steps_per_s']:>14,.0f}  compile {c['compile_s']:.0f} s")
 PY
-python3 benchmarks/throughput.py --env "$(echo $TASKS | tr ' ' ,)" --num-envs $SIZES --repeats 5 \
-  --cache "$CACHE" --out "$OUT/ceiling.json"
 echo "sweep: $(( $(date +%s) - t0 )) s"

@@ -6,11 +6,15 @@
     no learning, timed after a warm-up call on the same state type;
 (b) steady training env steps/s after compile, (c) compile time, (d) end-to-end time with
     evaluations, (e) peak device memory: from a real `hcrl.main` run at the paper config.
+Also: --breakdown (collect / sample / updates of one training step, kernels per update),
+--updates-only VARIANTS (the update scan per variant of Args fields), --seeds-step N...
+(one training step per seed count), and the worker mode of benchmarks/sweep_envs.sh.
 """
 
 import argparse
 import collections
 import dataclasses
+import fcntl
 import json
 import os
 import re
@@ -25,11 +29,11 @@ import envs  # noqa: E402
 import hcrl  # noqa: E402
 
 
-def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, repeats=10,
-                compile_only=False):
+def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000):
+    """Compile the env-only rollout: the training rollout itself (hcrl.env_step with its
+    auto-reset) under uniform random actions, `unroll_length` steps per call."""
     env = envs.make_env(env_name, backend=backend)
 
-    @jax.jit
     def rollout(es, key):
         def one(carry, _):
             es, key = carry
@@ -41,21 +45,41 @@ def env_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=10
 
     t0 = time.time()
     es = jax.jit(hcrl.env_reset, static_argnums=(0, 2))(env, jax.random.PRNGKey(0), num_envs)
-    if compile_only:  # fills the persistent cache (--cache) for a later timing run
-        rollout.lower(es, jax.random.PRNGKey(1)).compile()
-        return {"env": env_name, "num_envs": num_envs, "compile_s": time.time() - t0}
-    es, key = jax.block_until_ready(rollout(es, jax.random.PRNGKey(1)))  # warm-up: compile once
-    compile_s = time.time() - t0
-    es, key = jax.block_until_ready(rollout(es, key))  # the state type we time is now step's
+    # reset and step return the same State structure and dtypes, so one executable serves both
+    # (a compiled object refuses other types instead of silently compiling again)
+    roll = jax.jit(rollout).lower(es, jax.random.PRNGKey(1)).compile()
+    info = {"env": env_name, "backend": backend, "num_envs": num_envs, "unroll_length": unroll_length,
+            "compile_s": time.time() - t0}
+    return info, roll, es
+
+
+def measure_ceiling(info, roll, es, repeats=10):
+    """Median time per rollout call after a warm-up call, so no call in the timed region compiles."""
+    es, key = jax.block_until_ready(roll(es, jax.random.PRNGKey(1)))
     times = []
     for _ in range(repeats):
         t0 = time.time()
-        es, key = jax.block_until_ready(rollout(es, key))
+        es, key = jax.block_until_ready(roll(es, key))
         times.append(time.time() - t0)
     med = float(np.median(times))
-    return {"env": env_name, "backend": backend, "num_envs": num_envs, "compile_s": compile_s,
-            "median_s_per_unroll": med, "env_steps_per_s": num_envs * unroll_length / med,
+    return {**info, "median_s_per_unroll": med, "env_steps_per_s": info["num_envs"] * info["unroll_length"] / med,
             "spread": [float(min(times)), float(max(times))]}
+
+
+def env_ceiling(env_name, backend, num_envs, repeats=10):
+    return measure_ceiling(*prepare_ceiling(env_name, backend, num_envs), repeats=repeats)
+
+
+def wait_for_turn(sync_dir, n_workers):
+    """Sweep workers compile in parallel, then wait here until all n_workers have compiled, and
+    then time one at a time under a file lock: the GPU (and the host thread that launches its
+    kernels) measures one task at a time while the other workers sit idle."""
+    open(os.path.join(sync_dir, f"compiled_{os.getpid()}"), "w").close()
+    while len([f for f in os.listdir(sync_dir) if f.startswith("compiled_")]) < n_workers:
+        time.sleep(1)
+    lock = open(os.path.join(sync_dir, "gpu.lock"), "w")
+    fcntl.flock(lock, fcntl.LOCK_EX)
+    return lock
 
 
 def timed(f, *xs, repeats=5):
@@ -103,7 +127,7 @@ def breakdown(env_name, algo, num_envs, extra):
            "training_step_s": timed(step, ts)}
     out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
     ops = loop_body_ops(updates.lower(ts.params, ts.opt, b, keys).compile().as_text())
-    out["kernels_per_update"] = sum(ops.values()) / getattr(args, "update_unroll", 1)  # ops of one loop iteration
+    out["kernels_per_update"] = sum(ops.values()) / unroll  # the loop body holds `unroll` updates
     out["loop_body_ops"] = ops
     out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]
     return out
@@ -206,29 +230,30 @@ def main():
     p.add_argument("--set", nargs="*", default=[], help="extra Args fields, name=value (python literal)")
     p.add_argument("--repeats", type=int, default=10, help="timed calls per env-only figure")
     p.add_argument("--seeds-step", type=int, nargs="*", default=[],
-                   help="time one training step of the vmapped trainer (as hcrl.main runs it) per seed count")
+                   help="time one training step per seed count, seeds batched as hcrl.main batches them")
     p.add_argument("--updates-only", nargs="*", default=None, metavar="K=V[,K=V]",
                    help="time only the update scan, once per variant of Args fields ('' = as --set)")
-    p.add_argument("--compile-only", action="store_true",
-                   help="only compile the env-only rollouts (with --cache: precompile in parallel processes)")
-    p.add_argument("--cache", default="", help="persistent compilation cache directory")
+    p.add_argument("--sync-dir", default="", help="sweep worker: compile, wait for --workers, time under a lock")
+    p.add_argument("--workers", type=int, default=1, help="sweep workers sharing --sync-dir")
     p.add_argument("--out", default="bench.json")
     a = p.parse_args()
-    if a.cache:  # compile times then measure cache loads: the sweep reports them as such
-        jax.config.update("jax_compilation_cache_dir", a.cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-        jax.config.update("jax_explain_cache_misses", True)  # logs each miss with its key
     names = sorted(envs.REGISTRY) if a.env == "all" else a.env.split(",")
     extra = dict(parse_kv(kv) for kv in a.set)
     result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
               "versions": hcrl.versions(), "ceiling": [], "train": [], "breakdown": [],
               "xla_flags": os.environ.get("XLA_FLAGS", "")}
-    for name in names:  # several tasks: --env ant,ant_ball
-        for n in a.num_envs if not a.skip_ceiling else []:
-            result["ceiling"].append(env_ceiling(name, a.backend, n, repeats=a.repeats, compile_only=a.compile_only))
-            print(json.dumps(result["ceiling"][-1]), flush=True)
-            with open(a.out, "w") as f:  # partial results survive a time-out
-                json.dump(result, f, indent=1)
+    if a.sync_dir:  # a sweep worker: compile everything first, time when it is this worker's turn
+        prepared = [prepare_ceiling(name, a.backend, n) for name in names for n in a.num_envs]
+        lock = wait_for_turn(a.sync_dir, a.workers)
+        result["ceiling"] = [measure_ceiling(*p, repeats=a.repeats) for p in prepared]
+        lock.close()
+    else:
+        for name in names if not a.skip_ceiling else []:  # several tasks: --env ant,ant_ball
+            for n in a.num_envs:
+                result["ceiling"].append(env_ceiling(name, a.backend, n, repeats=a.repeats))
+                print(json.dumps(result["ceiling"][-1]), flush=True)
+                with open(a.out, "w") as f:  # partial results survive a time-out
+                    json.dump(result, f, indent=1)
     if a.breakdown:
         for algo in a.algos:
             for n in a.num_envs:
@@ -256,8 +281,7 @@ def main():
         json.dump(result, f, indent=1)
     print(f"\n{'what':<28}{'num_envs':>9}{'env steps/s':>14}{'compile s':>11}{'wall s':>9}{'success':>9}")
     for c in result["ceiling"]:
-        sps = f"{c['env_steps_per_s']:>14,.0f}" if "env_steps_per_s" in c else f"{'-':>14}"
-        print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{sps}{c['compile_s']:>11.1f}")
+        print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{c['env_steps_per_s']:>14,.0f}{c['compile_s']:>11.1f}")
     for r in result["breakdown"]:
         print(f"breakdown {r['algo']} {r['env']} x{r['num_envs']}: collect {r['collect_s'] * 1e3:.0f} ms, sample "
               f"{r['sample_s'] * 1e3:.0f} ms, {r['updates_per_step']} updates {r['updates_s'] * 1e3:.0f} ms "
