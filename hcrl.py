@@ -539,6 +539,11 @@ def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
     return first + ("phi1", "phi2")
 
 
+def reached(critic, args: Args, stage: str):
+    """The part of the critic that the stage's loss (and its Adam) works on."""
+    return {n: critic[n] for n in critic_reach(args, stage)}
+
+
 def score(critic, nets: Nets, args: Args, s, a, g):
     """The actor's objective f(phi1(psi1(s, a)), phi2(g)) per pair (CRL: f(psi(s, a), phi(g)))."""
     x = nets.psi1.apply(critic["psi1"], sa(s, a))
@@ -704,11 +709,10 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             critic = {"psi1": critic["psi1"], "phi2": critic["phi2"]}
         params = {"critic": critic, "actor": nets.actor.init(k_actor, jnp.zeros((1, state_dim + goal_dim))),
                   "log_alpha": jnp.zeros(())}
-        reach = lambda stage: {n: critic[n] for n in critic_reach(args, stage)}  # noqa: E731
-        opt = {"stage1": adam["critic"].init(reach("stage1")), "actor": adam["actor"].init(params["actor"]),
-               "alpha": adam["alpha"].init(params["log_alpha"])}
+        opt = {"stage1": adam["critic"].init(reached(critic, args, "stage1")),
+               "actor": adam["actor"].init(params["actor"]), "alpha": adam["alpha"].init(params["log_alpha"])}
         if args.algo == "hcrl":
-            opt["stage2"] = adam["critic"].init(reach("stage2"))
+            opt["stage2"] = adam["critic"].init(reached(critic, args, "stage2"))
         if args.algo in BASELINES:  # BASELINE sac/td3: twin Q(o, a) and target copies, no encoders
             k_q1, k_q2 = jax.random.split(k_psi1)
             x = jnp.zeros((1, state_dim + goal_dim + env.action_size))
@@ -759,7 +763,7 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         critic, metrics = params["critic"], {}
 
         def step(loss_fn, opt_name, critic):
-            sub = {n: critic[n] for n in critic_reach(args, opt_name)}  # the rest is a constant here
+            sub = reached(critic, args, opt_name)  # the rest of the critic is a constant here
             (loss, m), grads = jax.value_and_grad(
                 lambda sub: loss_fn({**critic, **sub}, nets, args, b), has_aux=True)(sub)
             upd, opt[opt_name] = adam["critic"].update(grads, opt[opt_name])
