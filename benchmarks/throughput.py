@@ -245,7 +245,10 @@ def main():
     if a.sync_dir:  # a sweep worker: compile everything first, time when it is this worker's turn
         prepared = [prepare_ceiling(name, a.backend, n) for name in names for n in a.num_envs]
         lock = wait_for_turn(a.sync_dir, a.workers)
-        result["ceiling"] = [measure_ceiling(*p, repeats=a.repeats) for p in prepared]
+        for p in prepared:  # written after each figure, so a sweep stopped at its budget keeps them
+            result["ceiling"].append(measure_ceiling(*p, repeats=a.repeats))
+            with open(a.out, "w") as f:
+                json.dump(result, f, indent=1)
         lock.close()
     else:
         for name in names if not a.skip_ceiling else []:  # several tasks: --env ant,ant_ball
