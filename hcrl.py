@@ -124,6 +124,12 @@ class Args:
     """independent seeds trained at once with vmap; results per seed and as mean/std"""
     update_unroll: int = 1
     """minibatch updates per iteration of the compiled update loop (speed only, same maths)"""
+    num_devices: int = 1
+    """data parallel over this many devices (jax.devices()): each holds num_envs / N envs and
+    their replay, takes batch_size / N rows of every minibatch, and gradients are averaged"""
+    global_negatives: bool = False
+    """with --num-devices > 1: the contrastive batch is the global one (representations are
+    gathered across devices), so a run gives one device's result; off: negatives per device"""
 
     # Baselines (BASELINE sac/td3: unset = the JaxGCRL default of the chosen --algo)
     tau: Optional[float] = None
@@ -186,7 +192,8 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
                 if getattr(args, name) < 0:
                     errors.append(f"{flag(name)} {getattr(args, name)} must be >= 0")
     positive = ["num_envs", "num_eval_envs", "batch_size", "unroll_length", "num_evals", "num_seeds",
-                "total_env_steps", "intermediate_dim", "repr_dim", "hidden_dim", "max_replay_size", "update_unroll"]
+                "total_env_steps", "intermediate_dim", "repr_dim", "hidden_dim", "max_replay_size", "update_unroll",
+                "num_devices"]
     for name in positive:
         if getattr(args, name) <= 0:
             errors.append(f"--{name.replace('_', '-')} {getattr(args, name)} must be positive")
@@ -210,6 +217,16 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         errors.append("--goal-sampling fixed is defined for HCRL's stage 2; --algo crl uses future")
     if args.goal_sampling == "fixed" and args.ablation == "state_goal":
         errors.append("--goal-sampling fixed pairs goals with later (s, a); --ablation state_goal has no action")
+    if args.num_devices > len(jax.devices()):
+        errors.append(f"--num-devices {args.num_devices}: only {len(jax.devices())} device(s) visible "
+                      f"({jax.devices()[0].platform})")
+    for name in ("num_envs", "batch_size", "num_eval_envs"):
+        if args.num_devices > 0 and getattr(args, name) % args.num_devices:
+            errors.append(f"--{name.replace('_', '-')} {getattr(args, name)} must be divisible by "
+                          f"--num-devices {args.num_devices}")
+    if args.global_negatives and (args.num_devices == 1 or args.algo in BASELINES):
+        errors.append("--global-negatives gathers contrastive negatives across devices: it needs "
+                      "--num-devices > 1 and --algo hcrl or crl")
     if args.eval_only and not args.load_model:
         errors.append("--eval-only needs --load-model PATH")
     if args.load_model and not os.path.isfile(args.load_model):
@@ -217,6 +234,74 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     if errors:
         raise ValueError("invalid arguments:\n  " + "\n  ".join(errors))
     return args
+
+
+# =========================================================================================
+# DEVICES: data parallel over a 1-D mesh (one device: every method is the identity)
+# =========================================================================================
+AXIS = "devices"  # the mesh axis that envs, replay and minibatch rows are split over
+
+
+class Devices(NamedTuple):
+    """One device's share of a data-parallel run. Randomness is always drawn for the whole
+    (every env, every row) from the replicated key and then sliced, so N devices compute what
+    one device computes: --global-negatives makes the losses match too (test: one vs two)."""
+
+    n: int = 1
+    global_negatives: bool = False
+
+    def index(self):
+        return jax.lax.axis_index(AXIS) if self.n > 1 else 0
+
+    def rows(self, x, axis: int = 0):
+        """This device's block of an array that every device holds whole."""
+        if self.n == 1:
+            return x
+        k = x.shape[axis] // self.n
+        return jax.lax.dynamic_slice_in_dim(x, self.index() * k, k, axis)
+
+    def split(self, key, n_local: int):
+        """Keys of this device's n_local items out of n_local * n (env resets, eval episodes)."""
+        return self.rows(jax.random.split(key, n_local * self.n))
+
+    def normal(self, key, shape):
+        """This device's rows of one normal draw of shape (n * shape[0], ...)."""
+        return self.rows(jax.random.normal(key, (shape[0] * self.n,) + tuple(shape[1:])))
+
+    def gather(self, x, axis: int = 0):
+        """Every device's blocks of x, in device order along `axis`."""
+        return jax.lax.all_gather(x, AXIS, axis=axis, tiled=True) if self.n > 1 else x
+
+    def mean(self, tree):
+        return jax.lax.pmean(tree, AXIS) if self.n > 1 else tree
+
+    def take(self, x, row, env_idx):
+        """x[row, env_idx] for GLOBAL env indices, where x holds this device's envs only: each
+        device fills the rows it owns, and a psum assembles them (a minibatch is small)."""
+        if self.n == 1:
+            return x[row, env_idx]
+        n_local = x.shape[1]
+        local = env_idx - self.index() * n_local
+        own = ((local >= 0) & (local < n_local)).reshape(local.shape + (1,) * (x.ndim - 2))
+        v = jnp.where(own, x[row, jnp.clip(local, 0, n_local - 1)], 0)
+        return jax.lax.psum(v.astype(jnp.int32), AXIS) > 0 if x.dtype == bool else jax.lax.psum(v, AXIS)
+
+
+SINGLE = Devices()
+
+
+def devices(args: Args) -> Devices:
+    return Devices(args.num_devices, args.global_negatives)
+
+
+def negatives(x, args: Args, parts: int = 1):
+    """The rows a contrastive loss compares: this device's batch, or with --global-negatives
+    every device's, so the logits (and the loss) are the one-device ones. x stacked from
+    `parts` blocks (e.g. [later; earlier]) is gathered block by block, keeping that order."""
+    dev = devices(args)
+    if not dev.global_negatives:
+        return x
+    return jnp.concatenate([dev.gather(h) for h in jnp.split(x, parts)])
 
 
 # =========================================================================================
@@ -237,13 +322,14 @@ class Transition(NamedTuple):
     truncated: jax.Array  # time limit, not a failure
 
 
-def env_reset(env, key, num_envs) -> EnvState:
-    inner = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+def env_reset(env, key, num_envs, dev: Devices = SINGLE) -> EnvState:
+    """num_envs: this device's envs."""
+    inner = jax.vmap(env.reset)(dev.split(key, num_envs))
     zeros = jnp.zeros(num_envs, jnp.int32)
     return EnvState(inner, zeros, zeros)
 
 
-def env_step(env, episode_length, es: EnvState, action, key):
+def env_step(env, episode_length, es: EnvState, action, key, dev: Devices = SINGLE):
     """One vmapped step; finished envs restart with a NEW start and goal (unlike JaxGCRL #53)."""
     nxt = jax.vmap(env.step)(es.inner, action)
     t = es.t + 1
@@ -253,7 +339,7 @@ def env_step(env, episode_length, es: EnvState, action, key):
     tr = Transition(es.inner.obs, action, es.ep, nxt.obs, terminated, truncated)
 
     def reset_done(nxt):
-        fresh = jax.vmap(env.reset)(jax.random.split(key, done.shape[0]))
+        fresh = jax.vmap(env.reset)(dev.split(key, done.shape[0]))
         pick = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
         return jax.tree.map(pick, fresh, nxt)
 
@@ -302,9 +388,9 @@ class Actor(nn.Module):
         return mean, log_std
 
 
-def sample_action(mean, log_std, key):
+def sample_action(mean, log_std, key, dev: Devices = SINGLE):
     """Reparameterised a = tanh(mean + std * eps) and log pi(a) with the tanh correction."""
-    eps = jax.random.normal(key, mean.shape)
+    eps = dev.normal(key, mean.shape)
     u = mean + jnp.exp(log_std) * eps
     a = jnp.tanh(u)
     log_prob = -0.5 * eps**2 - log_std - 0.5 * jnp.log(2 * jnp.pi) - jnp.log(1 - a**2 + 1e-6)
@@ -374,7 +460,8 @@ def contrastive_metrics(logits):
 # REPLAY BUFFER: a ring of per-env timelines; future states drawn directly (truncated geometric)
 # =========================================================================================
 class Buffer(NamedTuple):
-    data: Dict[str, jax.Array]  # each (capacity, num_envs, ...)
+    data: Dict[str, jax.Array]  # each (capacity, num_envs, ...); across devices: this device's
+    # envs, except "ep" (episode ids), which every device keeps for all envs so it can sample
     ptr: jax.Array  # next row to write
     size: jax.Array  # rows written, <= capacity
 
@@ -455,12 +542,15 @@ class Batch(NamedTuple):
     g_cmd: jax.Array  # the goal the episode was commanded with
 
 
-def sample_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int, goal_indices) -> Batch:
+def sample_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int, goal_indices,
+                 dev: Devices = SINGLE) -> Batch:
+    """The whole batch on every device (indices from the replicated key and the replicated
+    episode ids; rows fetched from whichever device holds their env)."""
     env_idx, row, row_f = sample_future_indices(buf, key, batch_size, gamma)
-    obs, obs_f = buf.data["obs"][row, env_idx], buf.data["obs"][row_f, env_idx]
+    obs, obs_f = dev.take(buf.data["obs"], row, env_idx), dev.take(buf.data["obs"], row_f, env_idx)
     return Batch(
-        s=obs[:, :state_dim], a=buf.data["action"][row, env_idx],
-        s_future=obs_f[:, :state_dim], a_future=buf.data["action"][row_f, env_idx],
+        s=obs[:, :state_dim], a=dev.take(buf.data["action"], row, env_idx),
+        s_future=obs_f[:, :state_dim], a_future=dev.take(buf.data["action"], row_f, env_idx),
         g=obs_f[:, jnp.asarray(goal_indices)], g_cmd=obs[:, state_dim:])
 
 
@@ -492,7 +582,7 @@ def stage1_loss(critic, nets: Nets, args: Args, b: Batch):
     """Eq. (8): contrast psi1(s_i, a_i) with psi2(s'_j). Reaches psi1 and psi2 only."""
     x = nets.psi1.apply(critic["psi1"], sa(b.s, b.a))
     y = nets.psi2.apply(critic["psi2"], b.s_future)
-    logits = energy(args.energy, x, y)
+    logits = energy(args.energy, negatives(x, args), negatives(y, args))
     return critic_objective(args, logits), contrastive_metrics(logits)
 
 
@@ -515,7 +605,7 @@ def stage2_loss(critic, nets: Nets, args: Args, b: Batch):
         z = jax.lax.stop_gradient(z)
     x = nets.phi1.apply(critic["phi1"], z)
     y = nets.phi2.apply(critic["phi2"], goals)
-    logits = energy(args.energy, x, y)
+    logits = energy(args.energy, negatives(x, args, len(x) // len(y)), negatives(y, args))
     return critic_objective(args, logits), contrastive_metrics(logits)
 
 
@@ -523,7 +613,7 @@ def crl_loss(critic, nets: Nets, args: Args, b: Batch):
     """CRL baseline, Eqs. (6-7): one stage, contrast psi(s_i, a_i) with phi(g_j)."""
     x = nets.psi1.apply(critic["psi1"], sa(b.s, b.a))
     y = nets.phi2.apply(critic["phi2"], b.g)
-    logits = energy(args.energy, x, y)
+    logits = energy(args.energy, negatives(x, args), negatives(y, args))
     return critic_objective(args, logits), contrastive_metrics(logits)
 
 
@@ -556,7 +646,7 @@ def actor_loss(actor_params, critic, log_alpha, nets: Nets, args: Args, s, g, ke
     """Eq. (13): mean_i [alpha log pi(a'_i|s_i, g_i) - f(phi1(psi1(s_i, a'_i)), phi2(g_i))];
     the critic is a constant here, so only the actor moves."""
     mean, log_std = nets.actor.apply(actor_params, jnp.concatenate([s, g], -1))
-    a, log_prob = sample_action(mean, log_std, key)
+    a, log_prob = sample_action(mean, log_std, key, devices(args))
     q = score(jax.lax.stop_gradient(critic), nets, args, s, a, g)
     loss = jnp.mean(jnp.exp(log_alpha) * log_prob - q)
     return loss, log_prob
@@ -580,7 +670,7 @@ class TDBatch(NamedTuple):
 
 
 def sample_td_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int, goal_indices,
-                    thresh: float, her_ratio: float, goal_distance) -> TDBatch:
+                    thresh: float, her_ratio: float, goal_distance, dev: Devices = SINGLE) -> TDBatch:
     """Transitions uniform over every stored step (episode ends included). With HER, a her_ratio
     fraction is drawn instead by HCRL's sampler (sample_future_indices: a t with a later stored
     step in its episode, t' = t + k, k truncated geometric) and takes g = achieved goal of s_{t'}."""
@@ -593,15 +683,16 @@ def sample_td_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: 
         env_h, row_h, row_f = sample_future_indices(buf, k_her, batch_size, gamma)
         relabel = jax.random.uniform(k_mask, (batch_size,)) < her_ratio
         env_idx, row = jnp.where(relabel, env_h, env_idx), jnp.where(relabel, row_h, row)
-    obs = buf.data["obs"][row, env_idx]
-    g = jnp.where(relabel[:, None], buf.data["obs"][row_f, env_idx][:, gi], obs[:, state_dim:])
-    s_next = buf.data["next_obs"][row, env_idx][:, :state_dim]
+    take = lambda name, r: dev.take(buf.data[name], r, env_idx)  # noqa: E731
+    obs = take("obs", row)
+    g = jnp.where(relabel[:, None], take("obs", row_f)[:, gi], obs[:, state_dim:])
+    s_next = take("next_obs", row)[:, :state_dim]
     next_obs = jnp.concatenate([s_next, g], -1)
     # the task's own success test (for arm_grasp and pusher2 it is not a plain norm)
     reward = (goal_distance(next_obs) < thresh).astype(jnp.float32)
-    return TDBatch(obs=jnp.concatenate([obs[:, :state_dim], g], -1), action=buf.data["action"][row, env_idx],
+    return TDBatch(obs=jnp.concatenate([obs[:, :state_dim], g], -1), action=take("action", row),
                    reward=reward, next_obs=next_obs,
-                   terminated=buf.data["terminated"][row, env_idx].astype(jnp.float32), relabelled=relabel)
+                   terminated=take("terminated", row).astype(jnp.float32), relabelled=relabel)
 
 
 def td_target(reward, terminated, gamma, next_value):
@@ -614,19 +705,19 @@ def twin_q(critic, nets: Nets, obs, a):
     return nets.q.apply(critic["q1"], x)[..., 0], nets.q.apply(critic["q2"], x)[..., 0]
 
 
-def sac_target(params, nets: Nets, b: TDBatch, gamma, key):
+def sac_target(params, nets: Nets, b: TDBatch, gamma, key, dev: Devices = SINGLE):
     """V(s') = min_k Qbar_k(s', a') - alpha log pi(a'|s'), a' ~ pi(.|s') (target critics, online actor)."""
     mean, log_std = nets.actor.apply(params["actor"], b.next_obs)
-    a_next, log_prob = sample_action(mean, log_std, key)
+    a_next, log_prob = sample_action(mean, log_std, key, dev)
     q1, q2 = twin_q(params["target"]["critic"], nets, b.next_obs, a_next)
     v = jnp.minimum(q1, q2) - jnp.exp(params["log_alpha"]) * log_prob
     return jax.lax.stop_gradient(td_target(b.reward, b.terminated, gamma, v))
 
 
-def td3_target(params, nets: Nets, b: TDBatch, gamma, key, smoothing, clip):
+def td3_target(params, nets: Nets, b: TDBatch, gamma, key, smoothing, clip, dev: Devices = SINGLE):
     """V(s') = min_k Qbar_k(s', a'), a' = clip(mubar(s') + clip(smoothing N, +-clip), +-1)."""
     mean, _ = nets.actor.apply(params["target"]["actor"], b.next_obs)
-    noise = jnp.clip(smoothing * jax.random.normal(key, mean.shape), -clip, clip)
+    noise = jnp.clip(smoothing * dev.normal(key, mean.shape), -clip, clip)
     a_next = jnp.clip(jnp.tanh(mean) + noise, -1.0, 1.0)
     q1, q2 = twin_q(params["target"]["critic"], nets, b.next_obs, a_next)
     return jax.lax.stop_gradient(td_target(b.reward, b.terminated, gamma, jnp.minimum(q1, q2)))
@@ -638,10 +729,10 @@ def q_loss(critic, nets: Nets, b: TDBatch, y):
     return 0.5 * (jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2)), jnp.mean(q1)
 
 
-def sac_actor_loss(actor_params, critic, log_alpha, nets: Nets, obs, key):
+def sac_actor_loss(actor_params, critic, log_alpha, nets: Nets, obs, key, dev: Devices = SINGLE):
     """mean_i [alpha log pi(a_i|o_i) - min_k Q_k(o_i, a_i)], a_i ~ pi reparameterised."""
     mean, log_std = nets.actor.apply(actor_params, obs)
-    a, log_prob = sample_action(mean, log_std, key)
+    a, log_prob = sample_action(mean, log_std, key, dev)
     q1, q2 = twin_q(jax.lax.stop_gradient(critic), nets, obs, a)
     return jnp.mean(jnp.exp(log_alpha) * log_prob - jnp.minimum(q1, q2)), log_prob
 
@@ -658,9 +749,9 @@ def soft_update(target, online, tau):
     return jax.tree.map(lambda t, o: (1 - tau) * t + tau * o, target, online)
 
 
-def td3_explore(mean, key, noise, clip):
+def td3_explore(mean, key, noise, clip, dev: Devices = SINGLE):
     """a = clip(tanh(mean) + clip(noise N, +-clip), +-1), stored clipped (JaxGCRL stored it unclipped)."""
-    eps = jnp.clip(noise * jax.random.normal(key, mean.shape), -clip, clip)
+    eps = jnp.clip(noise * dev.normal(key, mean.shape), -clip, clip)
     return jnp.clip(jnp.tanh(mean) + eps, -1.0, 1.0)
 
 
@@ -686,6 +777,7 @@ class Train(NamedTuple):
     evaluate: Any  # (actor_params, key) -> eval metrics
     nets: Nets
     updates_per_step: int
+    specs: Any  # a TrainState of PartitionSpecs: what is split over devices (after the seed axis)
 
 
 def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
@@ -695,6 +787,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
     adam = {"critic": optax.adam(args.critic_lr), "actor": optax.adam(args.actor_lr),
             "alpha": optax.adam(args.alpha_lr)}
     updates_per_step = args.num_envs * (args.episode_length - 1) // args.batch_size
+    dev = devices(args)
+    num_envs, num_eval_envs = args.num_envs // dev.n, args.num_eval_envs // dev.n  # this device's
 
     def init(key) -> TrainState:
         k_psi1, k_psi2, k_phi1, k_phi2, k_actor, k_env, key = jax.random.split(key, 7)
@@ -725,13 +819,22 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
                 params["target"]["actor"] = params["actor"]
                 opt["step"] = jnp.zeros((), jnp.int32)
                 del opt["alpha"]
-        env_state = env_reset(env, k_env, args.num_envs)
+        env_state = env_reset(env, k_env, num_envs, dev)
         template = {"obs": env_state.inner.obs[0], "action": jnp.zeros(env.action_size),
                     "ep": env_state.ep[0]}
         if args.algo in BASELINES:  # BASELINE sac/td3: the TD target needs s_{t+1} and termination
             template.update(next_obs=env_state.inner.obs[0], terminated=jnp.zeros((), bool))
-        template = jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_envs,) + x.shape), template)
+        # per row: this device's envs, but the episode ids of every env (the sampler needs them)
+        template = {k: jnp.broadcast_to(x, (args.num_envs if k == "ep" else num_envs,) + x.shape)
+                    for k, x in sorted(template.items())}
         return TrainState(params, opt, buffer_init(args.max_replay_size, template), env_state, key)
+
+    # where each part of a TrainState lives (behind the seed axis): envs and their replay are
+    # split over the devices' axis, the rest (parameters, episode ids, keys) is on every device
+    split, whole = jax.sharding.PartitionSpec(None, AXIS), jax.sharding.PartitionSpec()
+    replay = {k: jax.sharding.PartitionSpec(None, None, AXIS)
+              for k in ("obs", "action") + (("next_obs", "terminated") if args.algo in BASELINES else ())}
+    specs = TrainState(whole, whole, Buffer({**replay, "ep": whole}, whole, whole), split, whole)
 
     # COLLECT
     def collect(ts: TrainState, _=None):
@@ -739,15 +842,15 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             env_state, key = carry
             key, k_act, k_reset = jax.random.split(key, 3)
             mean, log_std = nets.actor.apply(ts.params["actor"], env_state.inner.obs)
-            action, _ = sample_action(mean, log_std, k_act)
+            action, _ = sample_action(mean, log_std, k_act, dev)
             if args.algo.startswith("td3"):  # BASELINE sac/td3: deterministic policy + Gaussian noise
-                action = td3_explore(mean, k_act, args.exploration_noise, args.noise_clip)
-            env_state, tr = env_step(env, args.episode_length, env_state, action, k_reset)
+                action = td3_explore(mean, k_act, args.exploration_noise, args.noise_clip, dev)
+            env_state, tr = env_step(env, args.episode_length, env_state, action, k_reset, dev)
             return (env_state, key), tr
 
         key, k_roll = jax.random.split(ts.key)
         (env_state, _), trs = jax.lax.scan(one_step, (ts.env, k_roll), None, args.unroll_length)
-        rows = {"obs": trs.obs, "action": trs.action, "ep": trs.ep}
+        rows = {"obs": trs.obs, "action": trs.action, "ep": dev.gather(trs.ep, axis=1)}
         if args.algo in BASELINES:  # BASELINE sac/td3
             rows.update(next_obs=trs.next_obs, terminated=trs.terminated)
         buffer = buffer_insert(ts.buffer, rows)
@@ -766,7 +869,7 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             sub = reached(critic, args, opt_name)  # the rest of the critic is a constant here
             (loss, m), grads = jax.value_and_grad(
                 lambda sub: loss_fn({**critic, **sub}, nets, args, b), has_aux=True)(sub)
-            upd, opt[opt_name] = adam["critic"].update(grads, opt[opt_name])
+            upd, opt[opt_name] = adam["critic"].update(dev.mean(grads), opt[opt_name])
             return {**critic, **optax.apply_updates(sub, upd)}, loss, m
 
         if args.algo == "hcrl":
@@ -785,10 +888,10 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         g = b.g_cmd if args.goal_sampling == "fixed" else b.g
         (a_loss, log_prob), grads = jax.value_and_grad(actor_loss, has_aux=True)(
             params["actor"], critic, params["log_alpha"], nets, args, b.s, g, k_actor)
-        upd, opt["actor"] = adam["actor"].update(grads, opt["actor"])
+        upd, opt["actor"] = adam["actor"].update(dev.mean(grads), opt["actor"])
         actor = optax.apply_updates(params["actor"], upd)
         al_loss, grads = jax.value_and_grad(alpha_loss)(params["log_alpha"], log_prob, target_entropy)
-        upd, opt["alpha"] = adam["alpha"].update(grads, opt["alpha"])
+        upd, opt["alpha"] = adam["alpha"].update(dev.mean(grads), opt["alpha"])
         log_alpha = optax.apply_updates(params["log_alpha"], upd)
         metrics.update({"actor_loss": a_loss, "alpha_loss": al_loss, "entropy": -jnp.mean(log_prob),
                         "alpha": jnp.exp(log_alpha)})
@@ -801,13 +904,13 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         # SAMPLE FUTURE STATES AND GOALS: every minibatch of this step at once (one sampler
         # launch instead of one per update), then scan over the minibatches
         n = updates_per_step * args.batch_size
-        b = sample_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices)
-        b = jax.tree.map(lambda x: x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), b)
+        b = sample_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices, dev)
+        b = jax.tree.map(lambda x: dev.rows(x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), 1), b)
         (params, opt), metrics = jax.lax.scan(
             update, (ts.params, ts.opt), (b, jax.random.split(k_actor, updates_per_step)),
             unroll=args.update_unroll)
         ts = ts._replace(params=params, opt=opt, key=key)
-        return ts, jax.tree.map(jnp.mean, metrics)
+        return ts, dev.mean(jax.tree.map(jnp.mean, metrics))
 
     # BASELINE sac/td3: the update and training step of SAC and TD3 (+ HER)
     def baseline_update(carry, batch_and_key):
@@ -818,20 +921,20 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         k_target, k_actor = jax.random.split(key)
         sac = args.algo.startswith("sac")
         if sac:
-            y = sac_target(params, nets, b, args.discounting, k_target)
+            y = sac_target(params, nets, b, args.discounting, k_target, dev)
         else:
-            y = td3_target(params, nets, b, args.discounting, k_target, args.smoothing_noise, args.noise_clip)
+            y = td3_target(params, nets, b, args.discounting, k_target, args.smoothing_noise, args.noise_clip, dev)
         (c_loss, q_mean), grads = jax.value_and_grad(q_loss, has_aux=True)(params["critic"], nets, b, y)
-        upd, opt["critic"] = adam["critic"].update(grads, opt["critic"])
+        upd, opt["critic"] = adam["critic"].update(dev.mean(grads), opt["critic"])
         critic = optax.apply_updates(params["critic"], upd)
         metrics = {"critic_loss": c_loss, "q": q_mean, "reward": jnp.mean(b.reward)}
         if sac:
             (a_loss, log_prob), grads = jax.value_and_grad(sac_actor_loss, has_aux=True)(
-                params["actor"], critic, params["log_alpha"], nets, b.obs, k_actor)
-            upd, opt["actor"] = adam["actor"].update(grads, opt["actor"])
+                params["actor"], critic, params["log_alpha"], nets, b.obs, k_actor, dev)
+            upd, opt["actor"] = adam["actor"].update(dev.mean(grads), opt["actor"])
             actor = optax.apply_updates(params["actor"], upd)
             al_loss, grads = jax.value_and_grad(alpha_loss)(params["log_alpha"], log_prob, target_entropy)
-            upd, opt["alpha"] = adam["alpha"].update(grads, opt["alpha"])
+            upd, opt["alpha"] = adam["alpha"].update(dev.mean(grads), opt["alpha"])
             log_alpha = optax.apply_updates(params["log_alpha"], upd)
             target = {"critic": soft_update(params["target"]["critic"], critic, args.tau)}
             params = {"critic": critic, "actor": actor, "log_alpha": log_alpha, "target": target}
@@ -839,7 +942,7 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
                             "alpha": jnp.exp(log_alpha)})
         else:
             a_loss, grads = jax.value_and_grad(td3_actor_loss)(params["actor"], critic, nets, b.obs)
-            upd, opt_actor = adam["actor"].update(grads, opt["actor"])
+            upd, opt_actor = adam["actor"].update(dev.mean(grads), opt["actor"])
             actor = optax.apply_updates(params["actor"], upd)
             target = {"critic": soft_update(params["target"]["critic"], critic, args.tau),
                       "actor": soft_update(params["target"]["actor"], actor, args.tau)}
@@ -858,13 +961,13 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         # SAMPLE TRANSITIONS (HER: relabel a her_ratio fraction), all minibatches of the step at once
         n = updates_per_step * args.batch_size
         b = sample_td_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices,
-                            env.goal_reach_thresh, args.her_ratio or 0.0, env.goal_distance)
-        b = jax.tree.map(lambda x: x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), b)
+                            env.goal_reach_thresh, args.her_ratio or 0.0, env.goal_distance, dev)
+        b = jax.tree.map(lambda x: dev.rows(x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), 1), b)
         (params, opt), metrics = jax.lax.scan(
             baseline_update, (ts.params, ts.opt), (b, jax.random.split(k_upd, updates_per_step)),
             unroll=args.update_unroll)
         ts = ts._replace(params=params, opt=opt, key=key)
-        return ts, jax.tree.map(jnp.mean, metrics)
+        return ts, dev.mean(jax.tree.map(jnp.mean, metrics))
 
     def train_epoch(ts: TrainState, num_steps: int):
         """One jitted epoch: num_steps x (collect an unroll, then updates_per_step updates).
@@ -875,8 +978,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
     # EVAL
     def evaluate(actor_params, key):
         """Deterministic tanh(mean) actions, one episode per eval env."""
-        inner = jax.vmap(env.reset)(jax.random.split(key, args.num_eval_envs))
-        zeros = jnp.zeros(args.num_eval_envs)
+        inner = jax.vmap(env.reset)(dev.split(key, num_eval_envs))
+        zeros = jnp.zeros(num_eval_envs)
 
         def one_step(carry, _):
             inner, active, reached, near, length, final_dist = carry
@@ -888,13 +991,13 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             active = active * (1 - nxt.done)
             return (nxt, active, jnp.maximum(reached, success), near + success, length, final_dist), None
 
-        carry = (inner, jnp.ones(args.num_eval_envs), zeros, zeros, zeros, zeros)
+        carry = (inner, jnp.ones(num_eval_envs), zeros, zeros, zeros, zeros)
         (_, _, reached, near, length, final_dist), _ = jax.lax.scan(one_step, carry, None, args.episode_length)
-        return {"success_rate": reached.mean(), "time_near_goal": near.mean(),
-                "final_dist": final_dist.mean(), "episode_length": length.mean()}
+        return dev.mean({"success_rate": reached.mean(), "time_near_goal": near.mean(),
+                         "final_dist": final_dist.mean(), "episode_length": length.mean()})
 
     update_fn = baseline_update if args.algo in BASELINES else update  # BASELINE sac/td3
-    return Train(init, prefill, update_fn, train_epoch, evaluate, nets, updates_per_step)
+    return Train(init, prefill, update_fn, train_epoch, evaluate, nets, updates_per_step, specs)
 
 
 # =========================================================================================
@@ -907,6 +1010,33 @@ def over_seeds(f, num_seeds: int):
     if num_seeds > 1:
         return jax.vmap(f)
     return lambda *xs: jax.tree.map(lambda y: y[None], f(*jax.tree.map(lambda x: x[0], xs)))
+
+
+def over_devices(f, num_devices: int, in_specs, out_specs):
+    """f as one program per device (shard_map over the first num_devices devices, the specs
+    saying which arguments are split over them). One device: f itself, so a one-GPU run
+    compiles exactly what it would without this function."""
+    if num_devices == 1:
+        return f
+    mesh = jax.sharding.Mesh(np.array(jax.devices()[:num_devices]), (AXIS,))
+    # check_vma off: gradients stay per device (like pmap) and are averaged explicitly
+    return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+
+
+def jitted(train: Train, args: Args, plan: Dict[str, int]):
+    """init, prefill, one epoch and evaluate, each jitted over the seeds (vmap) inside one
+    program per device (shard_map); the state is donated from call to call."""
+    whole = jax.sharding.PartitionSpec()
+
+    def parallel(f, in_specs, out_specs, **jit_kw):
+        return jax.jit(over_devices(over_seeds(f, args.num_seeds), args.num_devices, in_specs, out_specs), **jit_kw)
+
+    return (parallel(train.init, (whole,), train.specs),
+            parallel(lambda ts: train.prefill(ts, plan["prefill_unrolls"]), (train.specs,), train.specs,
+                     donate_argnums=0),
+            parallel(lambda ts: train.train_epoch(ts, plan["steps_per_epoch"]), (train.specs,),
+                     (train.specs, whole), donate_argnums=0),
+            parallel(train.evaluate, (whole, whole), whole))
 
 
 def run_plan(args: Args) -> Dict[str, int]:
@@ -1021,19 +1151,14 @@ def main(args: Args) -> Dict[str, Any]:
     os.makedirs(run_dir, exist_ok=True)
     print(f"run {run_name}: {plan['total_env_steps']:,} env steps "
           f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
-          f"{args.num_seeds} seed(s), energy {args.energy}, device {jax.devices()[0].device_kind}", flush=True)
+          f"{args.num_seeds} seed(s), energy {args.energy}, {args.num_devices} x {jax.devices()[0].device_kind}", flush=True)
 
     train = make_train(args, env)
     seeds = np.arange(args.seed, args.seed + args.num_seeds)
     # Seeding: one key per seed, split by name so no stream is reused.
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
     k_train, k_eval = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
-    vinit = jax.jit(over_seeds(train.init, args.num_seeds))
-    vprefill = jax.jit(over_seeds(lambda ts: train.prefill(ts, plan["prefill_unrolls"]), args.num_seeds),
-                       donate_argnums=0)
-    vepoch = jax.jit(over_seeds(lambda ts: train.train_epoch(ts, plan["steps_per_epoch"]), args.num_seeds),
-                     donate_argnums=0)
-    veval = jax.jit(over_seeds(train.evaluate, args.num_seeds))
+    vinit, vprefill, vepoch, veval = jitted(train, args, plan)
 
     ts = vinit(k_train)
     if args.load_model:

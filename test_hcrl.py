@@ -12,6 +12,10 @@ import os
 import subprocess
 import sys
 
+# two CPU devices, for the data-parallel tests (set before jax starts; one-device code uses devices()[0])
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+
 import flax  # noqa: E402
 import jax  # noqa: E402
 
@@ -487,10 +491,88 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--algo", "sac", "--policy-delay", "3"], "--policy-delay"),
     (["--tau", "0.1"], "--tau"),
     (["--algo", "sac_her", "--her-ratio", "1.5"], "--her-ratio"),
+    (["--num-devices", "3"], "--num-devices 3: only 2 device"),
+    (["--num-devices", "2", "--num-envs", "5", "--batch-size", "9"], "--num-envs 5 must be divisible by --num-devices"),
+    (["--num-devices", "2", "--batch-size", "9"], "--batch-size 9 must be divisible by --num-devices"),
+    (["--global-negatives"], "--global-negatives"),
+    (["--algo", "sac", "--num-devices", "2", "--global-negatives"], "--global-negatives"),
 ])
 def test_bad_input_names_the_flag(tmp_path, argv, flag):
     with pytest.raises(ValueError, match=flag):
         hcrl.main(parse([*TINY, "--logdir", str(tmp_path), *argv]))
+
+
+# ---------------------------------------------------------------------------------------
+# Data parallel over devices (two CPU devices here)
+# ---------------------------------------------------------------------------------------
+def on_two_devices(f, in_specs, out_specs):
+    return jax.jit(hcrl.over_devices(f, 2, in_specs, out_specs))
+
+
+@given(st.integers(1, 6), st.integers(0, 10_000))
+@fast
+def test_take_fetches_global_env_indices_from_their_device(n_local, seed):
+    rng = np.random.default_rng(seed)
+    x = {"f": rng.normal(size=(7, 2 * n_local, 3)).astype(np.float32), "b": rng.random((7, 2 * n_local)) < 0.5}
+    row, env_idx = rng.integers(0, 7, 20), rng.integers(0, 2 * n_local, 20)
+    split, whole = jax.sharding.PartitionSpec(None, hcrl.AXIS), jax.sharding.PartitionSpec()
+    take = on_two_devices(lambda x: jax.tree.map(lambda v: hcrl.Devices(2).take(v, row, env_idx), x),
+                          (split,), whole)
+    for k, v in take(x).items():
+        np.testing.assert_array_equal(np.asarray(v), x[k][row, env_idx])
+
+
+@pytest.mark.parametrize("loss_fn", [hcrl.stage1_loss, hcrl.stage2_loss])
+def test_global_negatives_give_the_one_device_loss_and_gradient(loss_fn):
+    args, train, ts, b = nets_and_batch()
+    nets, critic = train.nets, ts.params["critic"]
+    rows, whole = jax.sharding.PartitionSpec(hcrl.AXIS), jax.sharding.PartitionSpec()
+    ref_loss, ref_grad = jax.value_and_grad(lambda c: loss_fn(c, nets, args, b)[0])(critic)
+    for gn in (True, False):
+        a2 = dataclasses.replace(args, num_devices=2, global_negatives=gn)
+
+        def per_device(c, b):
+            loss, grad = jax.value_and_grad(lambda c: loss_fn(c, nets, a2, b)[0])(c)
+            return jax.lax.pmean(loss, hcrl.AXIS), jax.lax.pmean(grad, hcrl.AXIS)
+
+        loss, grad = on_two_devices(per_device, (whole, rows), whole)(critic, b)
+        if gn:  # the whole batch's logits: the one-device loss and gradient
+            np.testing.assert_allclose(loss, ref_loss, rtol=1e-5)
+            for g, r in zip(jax.tree.leaves(grad), jax.tree.leaves(ref_grad)):
+                np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-6)
+        else:  # each half its own negatives: the mean of the two halves' losses
+            half = len(b.s) // 2
+            halves = [loss_fn(critic, nets, args, jax.tree.map(lambda x: x[i * half:(i + 1) * half], b))[0]
+                      for i in (0, 1)]
+            np.testing.assert_allclose(loss, np.mean(halves), rtol=1e-5)
+            assert abs(float(loss) - float(ref_loss)) > 1e-4  # fewer negatives: another loss
+
+
+def saved_params(summary):
+    raw = open(os.path.join(summary["run_dir"], "model_seed" + str(summary["seeds"][0]) + ".msgpack"), "rb")
+    return jax.tree.leaves(flax.serialization.msgpack_restore(raw.read()))
+
+
+@pytest.mark.parametrize("extra", [[], ["--algo", "crl"], ["--goal-sampling", "fixed"],
+                                   ["--num-seeds", "2"], ["--algo", "td3_her"]])
+def test_two_devices_train_as_one(tmp_path, extra):
+    """The same seed on two devices (with --global-negatives for the contrastive algos) gives
+    the one-device run: same env streams, same batches, same updates, up to float summation
+    order (tolerance 1e-4 relative on every parameter after the run)."""
+    one, rows1, _ = run_cli(tmp_path / "one", "--save-model", *extra)
+    flag = [] if any(a in hcrl.BASELINES for a in extra) else ["--global-negatives"]
+    two, rows2, on_disk = run_cli(tmp_path / "two", "--save-model", "--num-devices", "2", *flag, *extra)
+    assert on_disk["status"] == "done" and on_disk["config"]["num_devices"] == 2
+    for a, b in zip(saved_params(one), saved_params(two)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    for r1, r2 in zip(rows1, rows2):
+        for k in ("final_dist", "actor_loss", "stage2_loss", "critic_loss"):
+            if k in r1:
+                np.testing.assert_allclose(float(r1[k]), float(r2[k]), rtol=1e-4, atol=1e-5, err_msg=k)
+    if not extra:  # without the flag each device contrasts its own rows only: another run
+        local, _, _ = run_cli(tmp_path / "local", "--save-model", "--num-devices", "2")
+        diff = max(np.abs(a - b).max() for a, b in zip(saved_params(one), saved_params(local)))
+        assert np.isfinite(diff) and diff > 1e-3
 
 
 def test_nan_stops_the_run_and_keeps_the_summary(tmp_path):
