@@ -124,6 +124,9 @@ class Args:
     """independent seeds trained at once with vmap; results per seed and as mean/std"""
     update_unroll: int = 1
     """minibatch updates per iteration of the compiled update loop (speed only, same maths)"""
+    flat_adam: bool = False
+    """each Adam works on its parameters raveled into one vector (optax.flatten): fewer, larger
+    kernels per update; same maths up to float rounding (speed only; BENCHMARKS.md §3c)"""
     num_devices: int = 1
     """data parallel over this many devices (jax.devices()): each holds num_envs / N envs and
     their replay, takes batch_size / N rows of every minibatch, and gradients are averaged"""
@@ -784,8 +787,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
     nets = make_nets(args, env.action_size)
     state_dim, goal_dim = env.state_dim, len(env.goal_indices)
     target_entropy = -0.5 * env.action_size
-    adam = {"critic": optax.adam(args.critic_lr), "actor": optax.adam(args.actor_lr),
-            "alpha": optax.adam(args.alpha_lr)}
+    adam_of = (lambda lr: optax.flatten(optax.adam(lr))) if args.flat_adam else optax.adam
+    adam = {"critic": adam_of(args.critic_lr), "actor": adam_of(args.actor_lr), "alpha": adam_of(args.alpha_lr)}
     updates_per_step = args.num_envs * (args.episode_length - 1) // args.batch_size
     dev = devices(args)
     num_envs, num_eval_envs = args.num_envs // dev.n, args.num_eval_envs // dev.n  # this device's

@@ -218,6 +218,24 @@ def test_full_update_moves_what_each_stage_reaches(algo_args):
     assert float(params["log_alpha"]) != float(ts.params["log_alpha"])
 
 
+@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
+def test_flat_adam_takes_the_same_steps(algo_args):
+    """--flat-adam ravels each Adam's parameters into one vector: a speed change only, so three
+    updates (every stage, actor, alpha) land on the same parameters up to float rounding."""
+    args, train, ts, b = nets_and_batch(algo_args)
+    flat = hcrl.make_train(dataclasses.replace(args, flat_adam=True), envs.make_env("point_mass"))
+    runs = []
+    for tr in (train, flat):
+        carry = (ts.params, tr.init(jax.random.PRNGKey(0)).opt)
+        for i in range(3):
+            carry, _ = jax.jit(tr.update)(carry, (b, jax.random.PRNGKey(i)))
+        runs.append(carry[0])
+    assert jax.tree.structure(runs[0]) == jax.tree.structure(runs[1])
+    for x, y, x0 in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[1]), jax.tree.leaves(ts.params)):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    assert any(bool(jnp.any(x != x0)) for x, x0 in zip(jax.tree.leaves(runs[1]), jax.tree.leaves(ts.params)))
+
+
 # ---------------------------------------------------------------------------------------
 # Replay buffer and the future sampler
 # ---------------------------------------------------------------------------------------

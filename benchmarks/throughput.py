@@ -168,10 +168,11 @@ def updates_only(env_name, algo, num_envs, extra, variants):
     for variant in variants:
         args = dataclasses.replace(base, **variant)
         trv = hcrl.make_train(args, env)
+        opt = jax.jit(lambda k: trv.init(k).opt)(jax.random.PRNGKey(0))  # the variant's own (e.g. flat_adam)
         unroll = getattr(args, "update_unroll", 1)
         updates = jax.jit(lambda p, o, b, k: jax.lax.scan(trv.update, (p, o), (b, k), unroll=unroll)[0])
-        s = timed(updates, ts.params, ts.opt, b, keys)
-        ops = loop_body_ops(updates.lower(ts.params, ts.opt, b, keys).compile().as_text())
+        s = timed(updates, ts.params, opt, b, keys)
+        ops = loop_body_ops(updates.lower(ts.params, opt, b, keys).compile().as_text())
         out.append({"env": env_name, "algo": algo, "num_envs": num_envs, "variant": variant, "updates_s": s,
                     "per_update_us": 1e6 * s / tr.updates_per_step,
                     "kernels_per_update": sum(ops.values()) / unroll, "loop_body_ops": ops})
