@@ -243,6 +243,7 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
 # DEVICES: data parallel over a 1-D mesh (one device: every method is the identity)
 # =========================================================================================
 AXIS = "devices"  # the mesh axis that envs, replay and minibatch rows are split over
+SEEDS = "seeds"  # the vmap axis of --num-seeds (over_seeds)
 
 
 class Devices(NamedTuple):
@@ -332,8 +333,9 @@ def env_reset(env, key, num_envs, dev: Devices = SINGLE) -> EnvState:
     return EnvState(inner, zeros, zeros)
 
 
-def env_step(env, episode_length, es: EnvState, action, key, dev: Devices = SINGLE):
-    """One vmapped step; finished envs restart with a NEW start and goal (unlike JaxGCRL #53)."""
+def env_step(env, episode_length, es: EnvState, action, key, dev: Devices = SINGLE, seeds: bool = False):
+    """One vmapped step; finished envs restart with a NEW start and goal (unlike JaxGCRL #53).
+    seeds: called under over_seeds' vmap of several seeds."""
     nxt = jax.vmap(env.step)(es.inner, action)
     t = es.t + 1
     terminated = nxt.done > 0
@@ -346,7 +348,12 @@ def env_step(env, episode_length, es: EnvState, action, key, dev: Devices = SING
         pick = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
         return jax.tree.map(pick, fresh, nxt)
 
-    inner = jax.lax.cond(done.any(), reset_done, lambda n: n, nxt)  # skip the reset when no env ended
+    # skip the reset when no env ended. Under the seeds' vmap a per-seed predicate would turn the
+    # cond into a select that resets at every step; one decision for all seeds keeps the branch
+    any_done = done.any()
+    if seeds:
+        any_done = jax.lax.pmax(any_done.astype(jnp.int32), SEEDS) > 0
+    inner = jax.lax.cond(any_done, reset_done, lambda n: n, nxt)
     es = EnvState(inner, jnp.where(done, 0, t), es.ep + done.astype(jnp.int32))
     return es, tr
 
@@ -848,7 +855,7 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             action, _ = sample_action(mean, log_std, k_act, dev)
             if args.algo.startswith("td3"):  # BASELINE sac/td3: deterministic policy + Gaussian noise
                 action = td3_explore(mean, k_act, args.exploration_noise, args.noise_clip, dev)
-            env_state, tr = env_step(env, args.episode_length, env_state, action, k_reset, dev)
+            env_state, tr = env_step(env, args.episode_length, env_state, action, k_reset, dev, args.num_seeds > 1)
             return (env_state, key), tr
 
         key, k_roll = jax.random.split(ts.key)
@@ -1007,11 +1014,10 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
 # MAIN: seeding, logging, the loop over evaluations, checkpoints, the summary
 # =========================================================================================
 def over_seeds(f, num_seeds: int):
-    """f over a leading seed axis: vmap for several seeds. A single seed runs unbatched (the
-    axis is dropped and restored), so env_step's lax.cond stays a branch that resets only when
-    an env ended; under vmap it becomes a select that computes the reset at every step."""
+    """f over a leading seed axis: vmap (named SEEDS, which env_step's reset decision reduces
+    over) for several seeds; a single seed runs unbatched, the axis dropped and restored."""
     if num_seeds > 1:
-        return jax.vmap(f)
+        return jax.vmap(f, axis_name=SEEDS)
     return lambda *xs: jax.tree.map(lambda y: y[None], f(*jax.tree.map(lambda x: x[0], xs)))
 
 

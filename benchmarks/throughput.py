@@ -182,7 +182,7 @@ def updates_only(env_name, algo, num_envs, extra, variants):
 
 def seeds_step(env_name, algo, num_envs, extra, num_seeds):
     """One training step of num_seeds seeds, batched as hcrl.main batches them: aggregate env steps/s."""
-    env, args, tr = trainer(env_name, algo, num_envs, extra)
+    env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     ts = jax.jit(hcrl.over_seeds(lambda k: tr.prefill(tr.init(k), 17), num_seeds))(keys)
     step_s = timed(jax.jit(hcrl.over_seeds(lambda ts: tr.train_epoch(ts, 1)[0], num_seeds)), ts, repeats=3)
