@@ -567,8 +567,8 @@ def test_global_negatives_give_the_one_device_loss_and_gradient(loss_fn):
 
 
 def saved_params(summary):
-    raw = open(os.path.join(summary["run_dir"], "model_seed" + str(summary["seeds"][0]) + ".msgpack"), "rb")
-    return jax.tree.leaves(flax.serialization.msgpack_restore(raw.read()))
+    with open(os.path.join(summary["run_dir"], f"model_seed{summary['seeds'][0]}.msgpack"), "rb") as f:
+        return jax.tree.leaves(flax.serialization.msgpack_restore(f.read()))
 
 
 @pytest.mark.parametrize("extra", [[], ["--algo", "crl"], ["--goal-sampling", "fixed"],
