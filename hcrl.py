@@ -557,10 +557,11 @@ def sample_batch(buf: Buffer, key, batch_size: int, gamma: float, state_dim: int
     """The whole batch on every device (indices from the replicated key and the replicated
     episode ids; rows fetched from whichever device holds their env)."""
     env_idx, row, row_f = sample_future_indices(buf, key, batch_size, gamma)
-    obs, obs_f = dev.take(buf.data["obs"], row, env_idx), dev.take(buf.data["obs"], row_f, env_idx)
+    take = lambda name, r: dev.take(buf.data[name], r, env_idx)  # noqa: E731
+    obs, obs_f = take("obs", row), take("obs", row_f)
     return Batch(
-        s=obs[:, :state_dim], a=dev.take(buf.data["action"], row, env_idx),
-        s_future=obs_f[:, :state_dim], a_future=dev.take(buf.data["action"], row_f, env_idx),
+        s=obs[:, :state_dim], a=take("action", row),
+        s_future=obs_f[:, :state_dim], a_future=take("action", row_f),
         g=obs_f[:, jnp.asarray(goal_indices)], g_cmd=obs[:, state_dim:])
 
 
