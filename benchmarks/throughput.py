@@ -12,6 +12,7 @@ Also: --breakdown (collect / sample / updates of one training step, kernels per 
 """
 
 import argparse
+import ast
 import collections
 import dataclasses
 import fcntl
@@ -94,7 +95,7 @@ def timed(f, *xs, repeats=5):
 
 def trainer(env_name, algo, num_envs, extra):
     """The task, its validated Args (as the CLI would resolve them) and the trainer."""
-    env = envs.make_env(env_name)
+    env = envs.make_env(env_name, backend=extra.get("backend", "mjx"))
     args = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
     args = dataclasses.replace(args, energy=env.energy if args.energy == "auto" else args.energy)
     return env, args, hcrl.make_train(args, env)
@@ -164,7 +165,6 @@ def updates_only(env_name, algo, num_envs, extra, variants):
     (e.g. update_unroll=4) on the same replay: one prefill, so one env compile for all of them."""
     env, base, tr = trainer(env_name, algo, num_envs, extra)
     ts, _, b, keys = replay_and_minibatches(env, base, tr)
-    out = []
     for variant in variants:
         args = dataclasses.replace(base, **variant)
         trv = hcrl.make_train(args, env)
@@ -173,11 +173,9 @@ def updates_only(env_name, algo, num_envs, extra, variants):
         updates = jax.jit(lambda p, o, b, k: jax.lax.scan(trv.update, (p, o), (b, k), unroll=unroll)[0])
         s = timed(updates, ts.params, opt, b, keys)
         ops = loop_body_ops(updates.lower(ts.params, opt, b, keys).compile().as_text())
-        out.append({"env": env_name, "algo": algo, "num_envs": num_envs, "variant": variant, "updates_s": s,
-                    "per_update_us": 1e6 * s / tr.updates_per_step,
-                    "kernels_per_update": sum(ops.values()) / unroll, "loop_body_ops": ops})
-        print(json.dumps(out[-1]), flush=True)
-    return out
+        yield {"env": env_name, "algo": algo, "num_envs": num_envs, "variant": variant, "updates_s": s,
+               "per_update_us": 1e6 * s / tr.updates_per_step,
+               "kernels_per_update": sum(ops.values()) / unroll, "loop_body_ops": ops}
 
 
 def seeds_step(env_name, algo, num_envs, extra, num_seeds):
@@ -209,11 +207,11 @@ def train(env_name, algo, num_envs, total_env_steps, num_evals, num_seeds, extra
 
 
 def parse_kv(kv):
-    """'name=value' with a JSON value where it parses (numbers, true/false), else the string."""
+    """'name=value' with a Python literal value where it parses (4, 0.5, True), else the string."""
     k, v = kv.split("=", 1)
     try:
-        return k, json.loads(v)
-    except json.JSONDecodeError:
+        return k, ast.literal_eval(v)
+    except (ValueError, SyntaxError):
         return k, v
 
 
@@ -243,46 +241,37 @@ def main():
     result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
               "versions": hcrl.versions(), "ceiling": [], "train": [], "breakdown": [],
               "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+    def add(kind, row, show=None):
+        """Keep a figure, print it and write the JSON at once: a time-out keeps every figure so far."""
+        result.setdefault(kind, []).append(row)
+        print(json.dumps(show or row), flush=True)
+        with open(a.out, "w") as f:
+            json.dump(result, f, indent=1)
+
     if a.sync_dir:  # a sweep worker: compile everything first, time when it is this worker's turn
         prepared = [prepare_ceiling(name, a.backend, n) for name in names for n in a.num_envs]
         lock = wait_for_turn(a.sync_dir, a.workers)
-        for p in prepared:  # written after each figure, so a sweep stopped at its budget keeps them
-            result["ceiling"].append(measure_ceiling(*p, repeats=a.repeats))
-            with open(a.out, "w") as f:
-                json.dump(result, f, indent=1)
+        for p in prepared:
+            add("ceiling", measure_ceiling(*p, repeats=a.repeats))
         lock.close()
     else:
         for name in names if not a.skip_ceiling else []:  # several tasks: --env ant,ant_ball
             for n in a.num_envs:
-                result["ceiling"].append(env_ceiling(name, a.backend, n, repeats=a.repeats))
-                print(json.dumps(result["ceiling"][-1]), flush=True)
-                with open(a.out, "w") as f:  # partial results survive a time-out
-                    json.dump(result, f, indent=1)
-    if a.breakdown:
-        for algo in a.algos:
-            for n in a.num_envs:
-                result["breakdown"].append(breakdown(a.env, algo, n, extra))
-                print(json.dumps(result["breakdown"][-1]), flush=True)
-    if a.updates_only is not None:
-        variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
-        for algo in a.algos:
-            for n in a.num_envs:
-                result["updates"] = result.get("updates", []) + updates_only(a.env, algo, n, extra, variants)
+                add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats))
+    runs = [(algo, n) for algo in a.algos for n in a.num_envs]
+    for algo, n in runs if a.breakdown else []:
+        add("breakdown", breakdown(a.env, algo, n, extra))
+    variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
+    for algo, n in runs if a.updates_only is not None else []:
+        for row in updates_only(a.env, algo, n, extra, variants):
+            add("updates", row)
     for num_seeds in a.seeds_step:
-        for algo in a.algos:
-            for n in a.num_envs:
-                result["seeds"] = result.get("seeds", []) + [seeds_step(a.env, algo, n, extra, num_seeds)]
-                print(json.dumps(result["seeds"][-1]), flush=True)
-                with open(a.out, "w") as f:
-                    json.dump(result, f, indent=1)
-    if a.train_steps:
-        for algo in a.algos:
-            for n in a.num_envs:
-                result["train"].append(train(a.env, algo, n, a.train_steps, a.num_evals, a.num_seeds, extra))
-                r = result["train"][-1]
-                print(json.dumps({k: v for k, v in r.items() if k != "evals"}), flush=True)
-    with open(a.out, "w") as f:
-        json.dump(result, f, indent=1)
+        for algo, n in runs:
+            add("seeds", seeds_step(a.env, algo, n, extra, num_seeds))
+    for algo, n in runs if a.train_steps else []:
+        r = train(a.env, algo, n, a.train_steps, a.num_evals, a.num_seeds, extra)
+        add("train", r, {k: v for k, v in r.items() if k != "evals"})
     print(f"\n{'what':<28}{'num_envs':>9}{'env steps/s':>14}{'compile s':>11}{'wall s':>9}{'success':>9}")
     for c in result["ceiling"]:
         print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{c['env_steps_per_s']:>14,.0f}{c['compile_s']:>11.1f}")

@@ -1,0 +1,35 @@
+#!/bin/bash
+# The device calls of the performance issue (BENCHMARKS.md §7), one stage per call:
+#   STAGE=speed  the update A/B of --flat-adam (which decides the variant used after it), one
+#                training step at 256/1024/4096 envs for hcrl and crl, 5 seeds, spring's ceiling
+#   STAGE=e2e    a 10M-step HCRL run end to end with 10 evaluations (no compile cache: honest compile)
+#   STAGE=learn  the learning check: CRL then HCRL, 3 seeds, 10M env steps, brax spring ant
+# FLAT=True|False overrides the --flat-adam decision in the e2e stage.
+set -u
+OUT=${OUT:-perf5}; mkdir -p "$OUT"
+nvidia-smi --query-gpu=name,driver_version --format=csv,noheader
+T="python3 benchmarks/throughput.py --env ant --skip-ceiling"
+case "${STAGE:-speed}" in
+speed)
+  export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
+  timeout 200 $T --algos hcrl crl --updates-only "" flat_adam=True flat_adam=True,update_unroll=4 \
+    --out "$OUT/updates.json" 2>&1 | grep '^{'
+  # the rule, fixed before the call: flat Adam becomes the default if it makes an HCRL update >= 2% faster
+  FLAT=$(python3 -c "import json; u = {(r['algo'], json.dumps(r['variant'])): r['per_update_us'] for r in json.load(open('$OUT/updates.json'))['updates']}; print(u[('hcrl', '{\"flat_adam\": true}')] < 0.98 * u[('hcrl', '{}')])" || echo False)
+  echo "DECISION flat_adam=$FLAT"
+  timeout 330 $T --algos hcrl crl --num-envs 256 1024 4096 --seeds-step 1 --set flat_adam=$FLAT \
+    --out "$OUT/scaling.json" 2>&1 | grep '^{'
+  timeout 90 $T --algos hcrl --seeds-step 5 --set flat_adam=$FLAT --out "$OUT/seeds5.json" 2>&1 | grep '^{'
+  timeout 60 python3 benchmarks/throughput.py --env ant --backend spring --num-envs 256 --out "$OUT/spring_ceiling.json" 2>&1 | grep '^{'
+  ;;
+e2e)
+  $T --algos hcrl --train-steps 10000000 --num-evals 10 --set flat_adam=${FLAT:-False} \
+    --out "$OUT/e2e.json" 2>&1 | grep -v Warning
+  ;;
+learn)
+  for algo in crl hcrl; do
+    timeout ${LIMIT:-280} $T --algos $algo --train-steps 10000000 --num-evals 10 --num-seeds 3 \
+      --set backend=spring flat_adam=${FLAT:-False} logdir=$OUT/runs --out "$OUT/learn_$algo.json" 2>&1 | grep -v Warning
+  done
+  ;;
+esac
