@@ -27,8 +27,9 @@ e2e)
     --out "$OUT/e2e.json" 2>&1 | grep -v Warning
   ;;
 learn)
-  for algo in crl hcrl; do
-    timeout ${LIMIT:-280} $T --algos $algo --train-steps 10000000 --num-evals 10 --num-seeds 3 \
+  for algo in crl hcrl; do  # each under its own limit, so the call ends inside its 600 s
+    limit=$([ $algo = crl ] && echo ${LIMIT_CRL:-220} || echo ${LIMIT_HCRL:-340})
+    timeout $limit $T --algos $algo --train-steps 10000000 --num-evals 10 --num-seeds 3 \
       --set backend=spring flat_adam=${FLAT:-False} logdir=$OUT/runs --out "$OUT/learn_$algo.json" 2>&1 | grep -v Warning
   done
   ;;
