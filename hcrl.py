@@ -122,11 +122,13 @@ class Args:
     """temperature (hcrl, crl, sac): Table 1; JaxGCRL's SAC hard-codes 3e-4 too"""
     num_seeds: int = 1
     """independent seeds trained at once with vmap; results per seed and as mean/std"""
-    update_unroll: int = 1
-    """minibatch updates per iteration of the compiled update loop (speed only, same maths)"""
-    flat_adam: bool = False
+    update_unroll: Optional[int] = None
+    """minibatch updates per iteration of the compiled update loop (speed only, same maths);
+    None = 4 for crl (15% faster updates on an H100), 1 otherwise (HCRL: no gain; BENCHMARKS.md §7)"""
+    flat_adam: bool = True
     """each Adam works on its parameters raveled into one vector (optax.flatten): fewer, larger
-    kernels per update; same maths up to float rounding (speed only; BENCHMARKS.md §3c)"""
+    kernels per update, 5% faster HCRL updates on an H100; same maths up to float rounding
+    (speed only; BENCHMARKS.md §3c, §7)"""
     num_devices: int = 1
     """data parallel over this many devices (jax.devices()): each holds num_envs / N envs and
     their replay, takes batch_size / N rows of every minibatch, and gradients are averaged"""
@@ -152,12 +154,13 @@ class Args:
 
 # BASELINE sac/td3: per-algo defaults, applied in validate to the flags left unset
 ALGO_DEFAULTS = {
-    "hcrl": dict(unroll_length=62, discounting=0.99, actor_lr=3e-4, critic_lr=3e-4),  # paper Table 1
-    "sac": dict(unroll_length=50, discounting=0.9, actor_lr=1e-4, critic_lr=1e-4, tau=0.005),  # ALGOS 6.1
+    "hcrl": dict(unroll_length=62, discounting=0.99, actor_lr=3e-4, critic_lr=3e-4, update_unroll=1),  # Table 1
+    "sac": dict(unroll_length=50, discounting=0.9, actor_lr=1e-4, critic_lr=1e-4, tau=0.005,
+                update_unroll=1),  # ALGOS 6.1
     "td3": dict(unroll_length=50, discounting=0.9, actor_lr=3e-4, critic_lr=3e-4, tau=0.005, policy_delay=2,
-                exploration_noise=0.4, smoothing_noise=0.2, noise_clip=0.5),  # ALGOS 6.3
+                exploration_noise=0.4, smoothing_noise=0.2, noise_clip=0.5, update_unroll=1),  # ALGOS 6.3
 }
-ALGO_DEFAULTS["crl"] = ALGO_DEFAULTS["hcrl"]
+ALGO_DEFAULTS["crl"] = dict(ALGO_DEFAULTS["hcrl"], update_unroll=4)  # speed only (BENCHMARKS.md §7)
 ALGO_DEFAULTS["sac_her"] = dict(ALGO_DEFAULTS["sac"], her_ratio=0.5)
 ALGO_DEFAULTS["td3_her"] = dict(ALGO_DEFAULTS["td3"], her_ratio=0.5)
 BASELINES = ("sac", "sac_her", "td3", "td3_her")

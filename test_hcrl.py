@@ -173,13 +173,19 @@ def test_stage2_gradient_flow(ablation, reached, untouched):
                                   ["--goal-sampling", "fixed"], ["--algo", "crl"]])
 def test_each_stage_optimiser_covers_exactly_the_encoders_its_loss_reaches(argv):
     """critic_reach decides which encoders each stage's Adam updates: it must equal the set
-    with a non-zero gradient, or a stage would silently skip (or waste work on) an encoder."""
+    with a non-zero gradient, or a stage would silently skip (or waste work on) an encoder.
+    Adam's moments cover exactly those encoders: per array, or raveled (--flat-adam)."""
     args, train, ts, b = nets_and_batch(argv)
+    per_array = hcrl.make_train(dataclasses.replace(args, flat_adam=False), envs.make_env("point_mass"))
+    opt_per_array = per_array.init(jax.random.PRNGKey(0)).opt
     stages = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
     for stage, loss_fn in stages.items():
         g = grad_norms(loss_fn, ts.params["critic"], train.nets, args, b)
-        assert {n for n, v in g.items() if v > 0} == set(hcrl.critic_reach(args, stage)), (stage, g)
-        assert set(ts.opt[stage][0].mu) == set(hcrl.critic_reach(args, stage))  # Adam's moments
+        reach = set(hcrl.critic_reach(args, stage))
+        assert {n for n, v in g.items() if v > 0} == reach, (stage, g)
+        assert set(opt_per_array[stage][0].mu) == reach
+        size = sum(x.size for n in reach for x in jax.tree.leaves(ts.params["critic"][n]))
+        assert args.flat_adam and ts.opt[stage][0].mu.shape == (size,)  # the default: one raveled vector
 
 
 def test_stage1_touches_only_psi():
@@ -220,20 +226,39 @@ def test_full_update_moves_what_each_stage_reaches(algo_args):
 
 @pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
 def test_flat_adam_takes_the_same_steps(algo_args):
-    """--flat-adam ravels each Adam's parameters into one vector: a speed change only, so three
-    updates (every stage, actor, alpha) land on the same parameters up to float rounding."""
-    args, train, ts, b = nets_and_batch(algo_args)
-    flat = hcrl.make_train(dataclasses.replace(args, flat_adam=True), envs.make_env("point_mass"))
+    """--flat-adam (the default) ravels each Adam's parameters into one vector: a speed change
+    only, so three updates (every stage, actor, alpha) land where per-array Adams take them,
+    up to float rounding."""
+    args, _, ts, b = nets_and_batch(algo_args)
     runs = []
-    for tr in (train, flat):
+    for flat_adam in (False, True):
+        tr = hcrl.make_train(dataclasses.replace(args, flat_adam=flat_adam), envs.make_env("point_mass"))
         carry = (ts.params, tr.init(jax.random.PRNGKey(0)).opt)
         for i in range(3):
             carry, _ = jax.jit(tr.update)(carry, (b, jax.random.PRNGKey(i)))
         runs.append(carry[0])
-    assert jax.tree.structure(runs[0]) == jax.tree.structure(runs[1])
-    for x, y, x0 in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[1]), jax.tree.leaves(ts.params)):
+    assert_same_steps(*runs, ts.params)
+
+
+@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
+def test_update_unroll_changes_no_number(algo_args):
+    """--update-unroll (crl's default is 4) only unrolls the compiled update loop: five
+    minibatch updates land on the same parameters for unroll 1 and 4 (5 = 4 + a remainder)."""
+    args, train, ts, b = nets_and_batch(algo_args)
+    bs, keys = jax.tree.map(lambda x: jnp.stack([x] * 5), b), jax.random.split(jax.random.PRNGKey(3), 5)
+    runs = [jax.jit(lambda c, u=u: jax.lax.scan(train.update, c, (bs, keys), unroll=u)[0])((ts.params, ts.opt))[0]
+            for u in (1, 4)]
+    assert_same_steps(*runs, ts.params)
+    assert hcrl.validate(parse([*TINY, *algo_args]), envs.make_env("point_mass")).update_unroll == (
+        4 if algo_args else 1)
+
+
+def assert_same_steps(params_a, params_b, start):
+    """Two speed variants of the same updates: equal up to float rounding, and moved from start."""
+    assert jax.tree.structure(params_a) == jax.tree.structure(params_b)
+    for x, y in zip(jax.tree.leaves(params_a), jax.tree.leaves(params_b)):
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
-    assert any(bool(jnp.any(x != x0)) for x, x0 in zip(jax.tree.leaves(runs[1]), jax.tree.leaves(ts.params)))
+    assert any(bool(jnp.any(x != x0)) for x, x0 in zip(jax.tree.leaves(params_b), jax.tree.leaves(start)))
 
 
 # ---------------------------------------------------------------------------------------
