@@ -418,10 +418,11 @@ def test_unknown_env_lists_valid_names():
         envs.make_env("no_such_env")
 
 
-def test_render_ant_frames(env_probe):
+def test_render_ant_frames():
     """MuJoCo's headless renderer draws the task (skipped where this machine has no OpenGL)."""
-    env, f = env_probe("ant")
-    s0 = jax.tree.map(lambda x: x[:3], f(jax.random.PRNGKey(0))[0])  # 3 reset states as 3 frames
+    env = envs.make_env("ant")
+    # 3 reset states as 3 frames; reset alone compiles in a sixth of the time of env_probe's step
+    s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 3))
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         frames = envs.render(env, s0, width=64, height=48)
