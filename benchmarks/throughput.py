@@ -95,7 +95,7 @@ def timed(f, *xs, repeats=5):
 
 def trainer(env_name, algo, num_envs, extra):
     """The task, its validated Args (as the CLI would resolve them) and the trainer."""
-    env = envs.make_env(env_name, backend=extra.get("backend", "mjx"))
+    env = envs.make_env(env_name, backend=extra["backend"])
     args = hcrl.validate(dataclasses.replace(hcrl.Args(env=env_name, algo=algo, num_envs=num_envs), **extra), env)
     args = dataclasses.replace(args, energy=env.energy if args.energy == "auto" else args.energy)
     return env, args, hcrl.make_train(args, env)
@@ -237,7 +237,7 @@ def main():
     p.add_argument("--out", default="bench.json")
     a = p.parse_args()
     names = sorted(envs.REGISTRY) if a.env == "all" else a.env.split(",")
-    extra = dict(parse_kv(kv) for kv in a.set)
+    extra = {"backend": a.backend, **dict(parse_kv(kv) for kv in a.set)}  # --backend: ceiling and trainer
     result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
               "versions": hcrl.versions(), "ceiling": [], "train": [], "breakdown": [],
               "xla_flags": os.environ.get("XLA_FLAGS", "")}
