@@ -3,17 +3,21 @@
 #   STAGE=speed  the update A/B of --flat-adam (its result decided the variant used after it and,
 #                since, the default), one training step at 256/1024/4096 envs for hcrl and crl,
 #                5 seeds, spring's env-only ceiling (ran 2026-12-13, before the defaults changed)
-#   STAGE=rest   with today's defaults: one training step of 1 and of 5 seeds (hcrl), and crl's
-#                training step at 256/1024/4096 envs (its default update_unroll is now 4)
+#   STAGE=seeds  with today's defaults: one training step of 1 and of 5 seeds (hcrl)
+#   STAGE=scaling_crl  crl's training step at 256/1024/4096 envs (its default update_unroll is now 4)
+#   STAGE=xla    the update scan with and without XLA_FLAGS that put while loops into CUDA graphs
 #   STAGE=e2e    a 10M-step HCRL run end to end with 10 evaluations (no compile cache: honest compile)
 #   STAGE=learn  the learning check: ALGOS (default "crl hcrl"), 3 seeds, 10M env steps, brax
 #                spring ant, each under its own limit (LIMIT_CRL, LIMIT_HCRL seconds)
+# STAGE may list several stages, run in order: STAGE="learn seeds".
 # FLAT=True|False sets --flat-adam in the e2e and learn stages (default: the default, True).
 set -u
 OUT=${OUT:-perf5}; mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader
 T="python3 benchmarks/throughput.py --env ant --skip-ceiling"
-case "${STAGE:-speed}" in
+for stage in ${STAGE:-speed}; do
+echo "STAGE $stage $(date +%T)"
+case $stage in
 speed)
   export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
   timeout 200 $T --algos hcrl crl --updates-only "flat_adam=False,update_unroll=1" flat_adam=True \
@@ -26,13 +30,21 @@ speed)
   timeout 90 $T --algos hcrl --seeds-step 5 --set flat_adam=$FLAT --out "$OUT/seeds5.json" 2>&1 | grep '^{'
   timeout 60 python3 benchmarks/throughput.py --env ant --backend spring --num-envs 256 --out "$OUT/spring_ceiling.json" 2>&1 | grep '^{'
   ;;
-rest)
+seeds)
   export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
-  timeout 200 $T --algos hcrl --seeds-step 1 5 --out "$OUT/seeds.json" 2>&1 | grep '^{'
-  timeout 330 $T --algos crl --num-envs 256 1024 4096 --seeds-step 1 --out "$OUT/scaling_crl.json" 2>&1 | grep '^{'
+  timeout ${LIMIT_SEEDS:-250} $T --algos hcrl --seeds-step 1 5 --out "$OUT/seeds.json" 2>&1 | grep '^{'
+  ;;
+scaling_crl)
+  export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
+  timeout ${LIMIT_SCALING:-200} $T --algos crl --num-envs 256 1024 4096 --seeds-step 1 --out "$OUT/scaling_crl.json" 2>&1 | grep '^{'
+  ;;
+xla)  # the update scan with XLA's while loops and conditionals in CUDA graphs too (§7f's prediction)
+  for flags in "" "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"; do
+    XLA_FLAGS="$flags" timeout 100 $T --algos hcrl crl --updates-only "" --out "$OUT/xla_${#flags}.json" 2>&1 | grep '^{\|rror'
+  done
   ;;
 e2e)
-  $T --algos hcrl --train-steps 10000000 --num-evals 10 --set flat_adam=${FLAT:-True} \
+  timeout ${LIMIT_E2E:-400} $T --algos hcrl --train-steps 10000000 --num-evals 10 --set flat_adam=${FLAT:-True} \
     --out "$OUT/e2e.json" 2>&1 | grep -v Warning
   ;;
 learn)
@@ -43,3 +55,4 @@ learn)
   done
   ;;
 esac
+done
