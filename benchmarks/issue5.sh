@@ -5,7 +5,6 @@
 #                5 seeds, spring's env-only ceiling (ran 2026-12-13, before the defaults changed)
 #   STAGE=seeds  with today's defaults: one training step of 1 and of 5 seeds (hcrl)
 #   STAGE=scaling_crl  crl's training step at 256/1024/4096 envs (its default update_unroll is now 4)
-#   STAGE=xla    the update scan with and without XLA_FLAGS that put while loops into CUDA graphs
 #   STAGE=e2e    a 10M-step HCRL run end to end with 10 evaluations (no compile cache: honest compile)
 #   STAGE=learn  the learning check: ALGOS (default "crl hcrl"), 3 seeds, 10M env steps, brax
 #                spring ant, each under its own limit (LIMIT_CRL, LIMIT_HCRL seconds)
@@ -37,11 +36,6 @@ seeds)
 scaling_crl)
   export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
   timeout ${LIMIT_SCALING:-200} $T --algos crl --num-envs 256 1024 4096 --seeds-step 1 --out "$OUT/scaling_crl.json" 2>&1 | grep '^{'
-  ;;
-xla)  # the update scan with XLA's while loops and conditionals in CUDA graphs too (§7f's prediction)
-  for flags in "" "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"; do
-    XLA_FLAGS="$flags" timeout 100 $T --algos hcrl crl --updates-only "" --out "$OUT/xla_${#flags}.json" 2>&1 | grep '^{\|rror'
-  done
   ;;
 e2e)
   timeout ${LIMIT_E2E:-400} $T --algos hcrl --train-steps 10000000 --num-evals 10 --set flat_adam=${FLAT:-True} \
