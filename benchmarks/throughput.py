@@ -101,36 +101,45 @@ def trainer(env_name, algo, num_envs, extra):
     return env, args, hcrl.make_train(args, env)
 
 
-def replay_and_minibatches(env, args, tr):
+def replay_and_minibatches(env, args, tr, num_seeds=1):
     """A state after 17 prefill unrolls (past min_replay_size), one training step's minibatches
-    drawn from it as the trainer draws them, and their actor keys."""
-    ts = jax.jit(tr.prefill, static_argnums=1)(jax.jit(tr.init)(jax.random.PRNGKey(0)), 17)
+    drawn from it as the trainer draws them, and their actor keys; `over`, the jit that runs a
+    function over the seeds as hcrl.main batches them (vmap), and the seeds' keys of a number."""
+    # one seed: plain jit, the programs that the earlier figures of BENCHMARKS.md timed
+    over = (lambda f: jax.jit(hcrl.over_seeds(f, num_seeds))) if num_seeds > 1 else jax.jit
+    per_seed = lambda i: jax.random.split(jax.random.PRNGKey(i), num_seeds) if num_seeds > 1 else jax.random.PRNGKey(i)
     n = tr.updates_per_step * args.batch_size
-    sample = jax.jit(lambda buf, k: hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.goal_indices))
-    b = sample(ts.buffer, jax.random.PRNGKey(1))
-    b = jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
-    return ts, sample, b, jax.random.split(jax.random.PRNGKey(2), tr.updates_per_step)
+
+    def minibatches(buf, k):
+        b = hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.goal_indices)
+        return jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
+
+    ts = over(lambda k: tr.prefill(tr.init(k), 17))(per_seed(0))
+    sample = over(minibatches)
+    keys = over(lambda k: jax.random.split(k, tr.updates_per_step))(per_seed(2))
+    return ts, sample, sample(ts.buffer, per_seed(1)), keys, over, per_seed
 
 
-def breakdown(env_name, algo, num_envs, extra):
+def breakdown(env_name, algo, num_envs, extra, num_seeds=1):
     """Where one training step's time goes: collecting the unroll, sampling every minibatch,
-    and the scan of updates (all stages), each jitted and timed on its own after a warm-up."""
-    env, args, tr = trainer(env_name, algo, num_envs, extra)
-    ts, sample, b, keys = replay_and_minibatches(env, args, tr)
+    and the scan of updates (all stages), each jitted and timed on its own after a warm-up.
+    With num_seeds > 1 each part runs over the seeds as hcrl.main batches them (vmap)."""
+    env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
+    ts, sample, b, keys, over, per_seed = replay_and_minibatches(env, args, tr, num_seeds)
     unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
-    updates = jax.jit(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)[0])
-    step = jax.jit(lambda ts: tr.train_epoch(ts, 1)[0])
-    out = {"env": env_name, "algo": algo, "num_envs": num_envs, "updates_per_step": tr.updates_per_step,
-           "env_steps_per_step": num_envs * args.unroll_length,
-           "collect_s": timed(jax.jit(lambda ts: tr.prefill(ts, 1)), ts),
-           "sample_s": timed(sample, ts.buffer, jax.random.PRNGKey(3)),
+    updates = over(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)[0])
+    step = over(lambda ts: tr.train_epoch(ts, 1)[0])
+    out = {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds,
+           "updates_per_step": tr.updates_per_step, "env_steps_per_step": num_seeds * num_envs * args.unroll_length,
+           "collect_s": timed(over(lambda ts: tr.prefill(ts, 1)), ts),
+           "sample_s": timed(sample, ts.buffer, per_seed(3)),
            "updates_s": timed(updates, ts.params, ts.opt, b, keys),
            "training_step_s": timed(step, ts)}
     out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
     ops = loop_body_ops(updates.lower(ts.params, ts.opt, b, keys).compile().as_text())
     out["kernels_per_update"] = sum(ops.values()) / unroll  # the loop body holds `unroll` updates
     out["loop_body_ops"] = ops
-    out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]
+    out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]  # over all seeds
     return out
 
 
@@ -164,7 +173,7 @@ def updates_only(env_name, algo, num_envs, extra, variants):
     """Only the scan of one training step's minibatch updates, for each variant of the update
     (e.g. update_unroll=4) on the same replay: one prefill, so one env compile for all of them."""
     env, base, tr = trainer(env_name, algo, num_envs, extra)
-    ts, _, b, keys = replay_and_minibatches(env, base, tr)
+    ts, _, b, keys, _, _ = replay_and_minibatches(env, base, tr)
     for variant in variants:
         args = dataclasses.replace(base, **variant)
         trv = hcrl.make_train(args, env)
@@ -261,7 +270,7 @@ def main():
                 add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats))
     runs = [(algo, n) for algo in a.algos for n in a.num_envs]
     for algo, n in runs if a.breakdown else []:
-        add("breakdown", breakdown(a.env, algo, n, extra))
+        add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds))
     variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
     for algo, n in runs if a.updates_only is not None else []:
         for row in updates_only(a.env, algo, n, extra, variants):
@@ -276,7 +285,7 @@ def main():
     for c in result["ceiling"]:
         print(f"{'env-only ' + c['env']:<28}{c['num_envs']:>9}{c['env_steps_per_s']:>14,.0f}{c['compile_s']:>11.1f}")
     for r in result["breakdown"]:
-        print(f"breakdown {r['algo']} {r['env']} x{r['num_envs']}: collect {r['collect_s'] * 1e3:.0f} ms, sample "
+        print(f"breakdown {r['algo']} {r['env']} x{r['num_envs']} x{r['num_seeds']} seeds: collect {r['collect_s'] * 1e3:.0f} ms, sample "
               f"{r['sample_s'] * 1e3:.0f} ms, {r['updates_per_step']} updates {r['updates_s'] * 1e3:.0f} ms "
               f"({r['per_update_us']:.0f} us each, {r['kernels_per_update']:.0f} kernels), whole step {r['training_step_s'] * 1e3:.0f} ms "
               f"= {r['implied_sps']:,.0f} env steps/s")
