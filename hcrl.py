@@ -87,6 +87,9 @@ class Args:
     """Sec. 5.4: state_goal (aba-1) stage 2 uses psi2(s); stop_grad (aba-2) no stage-2 gradient into psi1"""
     goal_sampling: Literal["future", "fixed"] = "future"
     """future: hindsight goals from the same trajectory; fixed: Sec. 4.2 commanded-goal variant"""
+    joint_critic: bool = False
+    """hcrl: one Adam step on Eq. (8) + Eq. (9) together, instead of Algorithm 1's stage 1 then
+    stage 2 (not the paper's algorithm: a speed lever; BENCHMARKS.md §7g)"""
     intermediate_dim: int = 128
     """dimension of psi1/psi2 (the stage-1 space); the paper's Fig. 5 sweeps it"""
     repr_dim: int = 64
@@ -219,6 +222,8 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         errors.append(f"--logsumexp-penalty {args.logsumexp_penalty} must be >= 0")
     if args.algo == "crl" and args.ablation != "none":
         errors.append(f"--ablation {args.ablation} is an HCRL ablation; --algo crl has one stage")
+    if args.joint_critic and args.algo != "hcrl":
+        errors.append(f"--joint-critic joins HCRL's two critic stages; --algo {args.algo} has one critic")
     if args.algo == "crl" and args.goal_sampling != "future":
         errors.append("--goal-sampling fixed is defined for HCRL's stage 2; --algo crl uses future")
     if args.goal_sampling == "fixed" and args.ablation == "state_goal":
@@ -631,6 +636,14 @@ def crl_loss(critic, nets: Nets, args: Args, b: Batch):
     return critic_objective(args, logits), contrastive_metrics(logits)
 
 
+def joint_loss(critic, nets: Nets, args: Args, b: Batch):
+    """--joint-critic: Eq. (8) + Eq. (9) at the same critic, for one gradient step. psi1(s, a)
+    enters both with the same parameters, so XLA computes it once."""
+    loss1, m1 = stage1_loss(critic, nets, args, b)
+    loss2, m2 = stage2_loss(critic, nets, args, b)
+    return loss1 + loss2, (loss1, loss2, m1, m2)
+
+
 def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
     """The encoders a stage's loss has a gradient into. Each stage's Adam runs over these only:
     an encoder the loss does not reach has zero gradient, zero moments and a zero Adam step,
@@ -639,8 +652,18 @@ def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
         return ("psi1", "phi2")
     if stage == "stage1":
         return ("psi1", "psi2")
+    if stage == "joint":  # both stages' encoders, in the critic's order
+        return tuple(n for n in ("psi1", "psi2", "phi1", "phi2")
+                     if n in critic_reach(args, "stage1") + critic_reach(args, "stage2"))
     first = {"state_goal": ("psi2",), "stop_grad": ()}.get(args.ablation, ("psi1",))
     return first + ("phi1", "phi2")
+
+
+def critic_steps(args: Args) -> Tuple[str, ...]:
+    """The critic's steps per minibatch, each with its own Adam: Algorithm 1's two stages, or one."""
+    if args.algo == "hcrl" and not args.joint_critic:
+        return ("stage1", "stage2")
+    return ("joint",) if args.joint_critic else ("stage1",)
 
 
 def reached(critic, args: Args, stage: str):
@@ -817,10 +840,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             critic = {"psi1": critic["psi1"], "phi2": critic["phi2"]}
         params = {"critic": critic, "actor": nets.actor.init(k_actor, jnp.zeros((1, state_dim + goal_dim))),
                   "log_alpha": jnp.zeros(())}
-        opt = {"stage1": adam["critic"].init(reached(critic, args, "stage1")),
+        opt = {**{st: adam["critic"].init(reached(critic, args, st)) for st in critic_steps(args)},
                "actor": adam["actor"].init(params["actor"]), "alpha": adam["alpha"].init(params["log_alpha"])}
-        if args.algo == "hcrl":
-            opt["stage2"] = adam["critic"].init(reached(critic, args, "stage2"))
         if args.algo in BASELINES:  # BASELINE sac/td3: twin Q(o, a) and target copies, no encoders
             k_q1, k_q2 = jax.random.split(k_psi1)
             x = jnp.zeros((1, state_dim + goal_dim + env.action_size))
@@ -887,10 +908,13 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             return {**critic, **optax.apply_updates(sub, upd)}, loss, m
 
         if args.algo == "hcrl":
-            # STAGE 1: (s, a) against future states, Eq. (8)
-            critic, loss1, m1 = step(stage1_loss, "stage1", critic)
-            # STAGE 2: the stage-1 representation against goals, Eq. (9)
-            critic, loss2, m2 = step(stage2_loss, "stage2", critic)
+            if args.joint_critic:  # not Algorithm 1: Eqs. (8) and (9) in one step
+                critic, _, (loss1, loss2, m1, m2) = step(joint_loss, "joint", critic)
+            else:
+                # STAGE 1: (s, a) against future states, Eq. (8)
+                critic, loss1, m1 = step(stage1_loss, "stage1", critic)
+                # STAGE 2: the stage-1 representation against goals, Eq. (9)
+                critic, loss2, m2 = step(stage2_loss, "stage2", critic)
             metrics.update({"stage1_loss": loss1, "stage2_loss": loss2,
                             **{f"stage1_{k}": v for k, v in m1.items()},
                             **{f"stage2_{k}": v for k, v in m2.items()}})

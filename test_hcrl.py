@@ -170,7 +170,8 @@ def test_stage2_gradient_flow(ablation, reached, untouched):
 
 
 @pytest.mark.parametrize("argv", [[], ["--ablation", "stop_grad"], ["--ablation", "state_goal"],
-                                  ["--goal-sampling", "fixed"], ["--algo", "crl"]])
+                                  ["--goal-sampling", "fixed"], ["--algo", "crl"],
+                                  ["--joint-critic"], ["--joint-critic", "--ablation", "stop_grad"]])
 def test_each_stage_optimiser_covers_exactly_the_encoders_its_loss_reaches(argv):
     """critic_reach decides which encoders each stage's Adam updates: it must equal the set
     with a non-zero gradient, or a stage would silently skip (or waste work on) an encoder.
@@ -178,9 +179,11 @@ def test_each_stage_optimiser_covers_exactly_the_encoders_its_loss_reaches(argv)
     args, train, ts, b = nets_and_batch(argv)
     per_array = hcrl.make_train(dataclasses.replace(args, flat_adam=False), envs.make_env("point_mass"))
     opt_per_array = per_array.init(jax.random.PRNGKey(0)).opt
-    stages = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
-    for stage, loss_fn in stages.items():
-        g = grad_norms(loss_fn, ts.params["critic"], train.nets, args, b)
+    losses = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
+    losses["joint"] = hcrl.joint_loss
+    assert set(opt_per_array) - {"actor", "alpha"} == set(hcrl.critic_steps(args))
+    for stage in hcrl.critic_steps(args):
+        g = grad_norms(losses[stage], ts.params["critic"], train.nets, args, b)
         reach = set(hcrl.critic_reach(args, stage))
         assert {n for n, v in g.items() if v > 0} == reach, (stage, g)
         assert set(opt_per_array[stage][0].mu) == reach
@@ -204,11 +207,29 @@ def test_actor_loss_has_no_critic_gradient_and_moves_the_actor():
     assert sum(float(jnp.abs(x).sum()) for x in jax.tree.leaves(g_actor)) > 0
 
 
+@pytest.mark.parametrize("argv", [[], ["--ablation", "stop_grad"], ["--ablation", "state_goal"],
+                                  ["--goal-sampling", "fixed"]])
+def test_joint_critic_steps_on_the_sum_of_both_stages(argv):
+    """--joint-critic: one gradient of Eq. (8) + Eq. (9) at the same critic, i.e. the sum of
+    each stage's own gradient (zero where a stage does not reach), and the same two losses."""
+    args, train, ts, b = nets_and_batch(argv)
+    critic = ts.params["critic"]
+    (total, (l1, l2, _, _)), g = jax.value_and_grad(hcrl.joint_loss, has_aux=True)(critic, train.nets, args, b)
+    g1 = jax.grad(lambda c: hcrl.stage1_loss(c, train.nets, args, b)[0])(critic)
+    g2 = jax.grad(lambda c: hcrl.stage2_loss(c, train.nets, args, b)[0])(critic)
+    np.testing.assert_allclose(float(l1), float(hcrl.stage1_loss(critic, train.nets, args, b)[0]), rtol=1e-6)
+    np.testing.assert_allclose(float(l2), float(hcrl.stage2_loss(critic, train.nets, args, b)[0]), rtol=1e-6)
+    np.testing.assert_allclose(float(total), float(l1 + l2), rtol=1e-6)
+    for x, y1, y2 in zip(jax.tree.leaves(g), jax.tree.leaves(g1), jax.tree.leaves(g2)):
+        np.testing.assert_allclose(x, y1 + y2, rtol=1e-5, atol=1e-7)
+    assert float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g))) > 0
+
+
 def filled_buffer(train, ts, unrolls=3):
     return train.prefill(ts, unrolls)
 
 
-@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
+@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"], ["--joint-critic"]])
 def test_full_update_moves_what_each_stage_reaches(algo_args):
     """One update (both stages, actor, alpha) on real replay: stage 2 has its own Adam moments,
     so psi2 moves only through stage 1; under stop_grad psi1 moves only through stage 1 too."""
@@ -469,7 +490,7 @@ def run_cli(tmp_path, *extra):
 
 @pytest.mark.parametrize("extra", [
     [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed"],
-    ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"],
+    ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"], ["--joint-critic"],
     ["--algo", "sac"], ["--algo", "sac_her"], ["--algo", "td3"], ["--algo", "td3_her"],
 ])
 def test_end_to_end_outputs(tmp_path, extra):
@@ -541,6 +562,7 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--num-devices", "2", "--num-envs", "5", "--batch-size", "9"], "--num-envs 5 must be divisible by --num-devices"),
     (["--num-devices", "2", "--batch-size", "9"], "--batch-size 9 must be divisible by --num-devices"),
     (["--global-negatives"], "--global-negatives"),
+    (["--algo", "crl", "--joint-critic"], "--joint-critic"),
     (["--algo", "sac", "--num-devices", "2", "--global-negatives"], "--global-negatives"),
 ])
 def test_bad_input_names_the_flag(tmp_path, argv, flag):

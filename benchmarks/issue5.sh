@@ -6,10 +6,11 @@
 #   STAGE=seeds  with today's defaults: one training step of 1 and of 5 seeds (hcrl)
 #   STAGE=scaling_crl  crl's training step at 256/1024/4096 envs (its default update_unroll is now 4)
 #   STAGE=e2e    a 10M-step HCRL run end to end with 10 evaluations (no compile cache: honest compile)
+#   STAGE=joint  --joint-critic's update scan and training step (HCRL, MJX ant; BENCHMARKS.md §7g)
 #   STAGE=breakdown5  where the time of a 5-seed HCRL training step goes (collect / sample / updates)
 #   STAGE=learn  the learning check: ALGOS (default "crl hcrl"), 3 seeds, 10M env steps, brax
 #                spring ant, NUM_ENVS (default 256) envs per seed, each algo under its own limit
-#                (LIMIT_CRL, LIMIT_HCRL seconds)
+#                (LIMIT_CRL, LIMIT_HCRL seconds); EXTRA adds Args fields, e.g. EXTRA=joint_critic=True
 # STAGE may list several stages, run in order: STAGE="learn seeds".
 # FLAT=True|False sets --flat-adam in the e2e and learn stages (default: the default, True).
 set -u
@@ -43,6 +44,11 @@ breakdown5)
   export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
   timeout ${LIMIT_BREAKDOWN:-200} $T --algos hcrl --breakdown --num-seeds 5 --out "$OUT/breakdown5.json" 2>&1 | grep '^{\|^breakdown'
   ;;
+joint)  # --joint-critic against Algorithm 1's two steps: the update scan, then one training step
+  export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
+  timeout 150 $T --algos hcrl --updates-only "" joint_critic=True --out "$OUT/joint_updates.json" 2>&1 | grep '^{'
+  timeout 150 $T --algos hcrl --seeds-step 1 --set joint_critic=True --out "$OUT/joint_step.json" 2>&1 | grep '^{'
+  ;;
 e2e)
   timeout ${LIMIT_E2E:-400} $T --algos hcrl --train-steps 10000000 --num-evals 10 --set flat_adam=${FLAT:-True} \
     --out "$OUT/e2e.json" 2>&1 | grep -v Warning
@@ -51,7 +57,7 @@ learn)
   for algo in ${ALGOS:-crl hcrl}; do  # each under its own limit, so the call ends inside its 600 s
     limit=$([ $algo = crl ] && echo ${LIMIT_CRL:-220} || echo ${LIMIT_HCRL:-340})
     timeout $limit $T --algos $algo --num-envs ${NUM_ENVS:-256} --train-steps 10000000 --num-evals 10 --num-seeds 3 \
-      --set backend=spring flat_adam=${FLAT:-True} logdir=$OUT/runs --out "$OUT/learn_$algo.json" 2>&1 | grep -v Warning
+      --set backend=spring flat_adam=${FLAT:-True} logdir=$OUT/runs ${EXTRA:-} --out "$OUT/learn_$algo.json" 2>&1 | grep -v Warning
   done
   ;;
 esac
