@@ -638,7 +638,7 @@ def crl_loss(critic, nets: Nets, args: Args, b: Batch):
 
 def joint_loss(critic, nets: Nets, args: Args, b: Batch):
     """--joint-critic: Eq. (8) + Eq. (9) at the same critic, for one gradient step. psi1(s, a)
-    enters both with the same parameters, so XLA computes it once."""
+    enters both with the same parameters, so XLA computes its forward pass once."""
     loss1, m1 = stage1_loss(critic, nets, args, b)
     loss2, m2 = stage2_loss(critic, nets, args, b)
     return loss1 + loss2, (loss1, loss2, m1, m2)
@@ -661,9 +661,9 @@ def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
 
 def critic_steps(args: Args) -> Tuple[str, ...]:
     """The critic's steps per minibatch, each with its own Adam: Algorithm 1's two stages, or one."""
-    if args.algo == "hcrl" and not args.joint_critic:
-        return ("stage1", "stage2")
-    return ("joint",) if args.joint_critic else ("stage1",)
+    if args.algo == "hcrl":
+        return ("joint",) if args.joint_critic else ("stage1", "stage2")
+    return ("stage1",)
 
 
 def reached(critic, args: Args, stage: str):
