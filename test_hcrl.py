@@ -407,8 +407,8 @@ def env_probe():
 # pusher and humanoid-maze families (70-150 s of CPU compile each), and the largest ant maze
 # and ant-ball maze (u_maze and big_maze stay), run with HCRL_ALL_ENVS=1.
 HEAVY = {"arm_push_easy", "arm_push_hard", "arm_binpick_easy", "arm_binpick_hard", "arm_grasp", "pusher_hard",
-         "ant_hardest_maze", "ant_ball_big_maze",
-         "pusher_reacher", "pusher2", "humanoid_u_maze", "humanoid_big_maze", "humanoid_hardest_maze"}
+         "pusher_reacher", "pusher2", "humanoid_u_maze", "humanoid_big_maze", "humanoid_hardest_maze",
+         "ant_hardest_maze", "ant_ball_big_maze"}
 
 
 @pytest.mark.parametrize("name", sorted(envs.REGISTRY))
