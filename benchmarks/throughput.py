@@ -101,23 +101,30 @@ def trainer(env_name, algo, num_envs, extra):
     return env, args, hcrl.make_train(args, env)
 
 
+def over(f, num_seeds=1):
+    """f jitted over the seeds as hcrl.main batches them (vmap); one seed: plain jit, the
+    programs that the earlier figures of BENCHMARKS.md timed."""
+    return jax.jit(hcrl.over_seeds(f, num_seeds)) if num_seeds > 1 else jax.jit(f)
+
+
+def seed_keys(i, num_seeds=1):
+    """Key i for each seed (one seed: the key itself, as the earlier figures used it)."""
+    return jax.random.split(jax.random.PRNGKey(i), num_seeds) if num_seeds > 1 else jax.random.PRNGKey(i)
+
+
 def replay_and_minibatches(env, args, tr, num_seeds=1):
     """A state after 17 prefill unrolls (past min_replay_size), one training step's minibatches
-    drawn from it as the trainer draws them, and their actor keys; `over`, the jit that runs a
-    function over the seeds as hcrl.main batches them (vmap), and the seeds' keys of a number."""
-    # one seed: plain jit, the programs that the earlier figures of BENCHMARKS.md timed
-    over = (lambda f: jax.jit(hcrl.over_seeds(f, num_seeds))) if num_seeds > 1 else jax.jit
-    per_seed = lambda i: jax.random.split(jax.random.PRNGKey(i), num_seeds) if num_seeds > 1 else jax.random.PRNGKey(i)
+    drawn from it as the trainer draws them, and their actor keys (each per seed)."""
     n = tr.updates_per_step * args.batch_size
 
     def minibatches(buf, k):
         b = hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.goal_indices)
         return jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
 
-    ts = over(lambda k: tr.prefill(tr.init(k), 17))(per_seed(0))
-    sample = over(minibatches)
-    keys = over(lambda k: jax.random.split(k, tr.updates_per_step))(per_seed(2))
-    return ts, sample, sample(ts.buffer, per_seed(1)), keys, over, per_seed
+    ts = over(lambda k: tr.prefill(tr.init(k), 17), num_seeds)(seed_keys(0, num_seeds))
+    sample = over(minibatches, num_seeds)
+    keys = over(lambda k: jax.random.split(k, tr.updates_per_step), num_seeds)(seed_keys(2, num_seeds))
+    return ts, sample, sample(ts.buffer, seed_keys(1, num_seeds)), keys
 
 
 def breakdown(env_name, algo, num_envs, extra, num_seeds=1):
@@ -125,14 +132,14 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1):
     and the scan of updates (all stages), each jitted and timed on its own after a warm-up.
     With num_seeds > 1 each part runs over the seeds as hcrl.main batches them (vmap)."""
     env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
-    ts, sample, b, keys, over, per_seed = replay_and_minibatches(env, args, tr, num_seeds)
+    ts, sample, b, keys = replay_and_minibatches(env, args, tr, num_seeds)
     unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
-    updates = over(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)[0])
-    step = over(lambda ts: tr.train_epoch(ts, 1)[0])
+    updates = over(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)[0], num_seeds)
+    step = over(lambda ts: tr.train_epoch(ts, 1)[0], num_seeds)
     out = {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds,
            "updates_per_step": tr.updates_per_step, "env_steps_per_step": num_seeds * num_envs * args.unroll_length,
-           "collect_s": timed(over(lambda ts: tr.prefill(ts, 1)), ts),
-           "sample_s": timed(sample, ts.buffer, per_seed(3)),
+           "collect_s": timed(over(lambda ts: tr.prefill(ts, 1), num_seeds), ts),
+           "sample_s": timed(sample, ts.buffer, seed_keys(3, num_seeds)),
            "updates_s": timed(updates, ts.params, ts.opt, b, keys),
            "training_step_s": timed(step, ts)}
     out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
@@ -173,7 +180,7 @@ def updates_only(env_name, algo, num_envs, extra, variants):
     """Only the scan of one training step's minibatch updates, for each variant of the update
     (e.g. update_unroll=4) on the same replay: one prefill, so one env compile for all of them."""
     env, base, tr = trainer(env_name, algo, num_envs, extra)
-    ts, _, b, keys, _, _ = replay_and_minibatches(env, base, tr)
+    ts, _, b, keys = replay_and_minibatches(env, base, tr)
     for variant in variants:
         args = dataclasses.replace(base, **variant)
         trv = hcrl.make_train(args, env)
