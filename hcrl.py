@@ -74,6 +74,9 @@ class Args:
     """steps per episode; default: the task's own (1000 for every JaxGCRL task, Table 1)"""
     num_eval_envs: int = 256
     """evaluation episodes per evaluation (one per env)"""
+    eval_sampled: bool = False
+    """also evaluate with sampled actions, as JaxGCRL's paper-era evaluator did (from the same
+    starts and goals), reported as sampled_success_rate etc. beside the tanh(mean) figures"""
 
     # Algorithm
     algo: Literal["hcrl", "crl", "sac", "sac_her", "td3", "td3_her"] = "hcrl"
@@ -1014,15 +1017,15 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         return jax.lax.scan(step_fn, ts, None, num_steps)
 
     # EVAL
-    def evaluate(actor_params, key):
-        """Deterministic tanh(mean) actions, one episode per eval env."""
-        inner = jax.vmap(env.reset)(dev.split(key, num_eval_envs))
+    def rollout(actor_params, inner, act_key):
+        """One episode per eval env from `inner`: tanh(mean) actions, or sampled ones with act_key."""
         zeros = jnp.zeros(num_eval_envs)
 
-        def one_step(carry, _):
+        def one_step(carry, k):
             inner, active, reached, near, length, final_dist = carry
-            mean, _ = nets.actor.apply(actor_params, inner.obs)
-            nxt = jax.vmap(env.step)(inner, jnp.tanh(mean))
+            mean, log_std = nets.actor.apply(actor_params, inner.obs)
+            action = jnp.tanh(mean) if k is None else sample_action(mean, log_std, k, dev)[0]
+            nxt = jax.vmap(env.step)(inner, action)
             success = nxt.metrics["success"] * active
             length = length + active
             final_dist = jnp.where(active > 0, nxt.metrics["dist"], final_dist)
@@ -1030,9 +1033,20 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             return (nxt, active, jnp.maximum(reached, success), near + success, length, final_dist), None
 
         carry = (inner, jnp.ones(num_eval_envs), zeros, zeros, zeros, zeros)
-        (_, _, reached, near, length, final_dist), _ = jax.lax.scan(one_step, carry, None, args.episode_length)
-        return dev.mean({"success_rate": reached.mean(), "time_near_goal": near.mean(),
-                         "final_dist": final_dist.mean(), "episode_length": length.mean()})
+        keys = None if act_key is None else jax.random.split(act_key, args.episode_length)
+        (_, _, reached, near, length, final_dist), _ = jax.lax.scan(one_step, carry, keys, args.episode_length)
+        return {"success_rate": reached.mean(), "time_near_goal": near.mean(),
+                "final_dist": final_dist.mean(), "episode_length": length.mean()}
+
+    def evaluate(actor_params, key):
+        """Deterministic tanh(mean) actions, one episode per eval env (with --eval-sampled, the
+        same starts and goals again with sampled actions: a paired comparison)."""
+        inner = jax.vmap(env.reset)(dev.split(key, num_eval_envs))
+        res = rollout(actor_params, inner, None)
+        if args.eval_sampled:
+            sampled = rollout(actor_params, inner, jax.random.fold_in(key, 1))
+            res.update({f"sampled_{m}": v for m, v in sampled.items()})
+        return dev.mean(res)
 
     update_fn = baseline_update if args.algo in BASELINES else update  # BASELINE sac/td3
     return Train(init, prefill, update_fn, train_epoch, evaluate, nets, updates_per_step, specs)

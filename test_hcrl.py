@@ -461,6 +461,20 @@ def test_capture_video_writes_a_png(tmp_path):
     assert len(pngs) == 2 and all(open(os.path.join(summary["run_dir"], "videos", p), "rb").read(8) == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
+def test_eval_sampled_adds_the_same_episodes_with_sampled_actions():
+    """--eval-sampled leaves the tanh(mean) figures as they are and adds sampled_* ones."""
+    out = {}
+    for flag in ([], ["--eval-sampled"]):
+        args, train, ts, _ = nets_and_batch(flag)
+        out[bool(flag)] = jax.device_get(jax.jit(train.evaluate)(ts.params["actor"], jax.random.PRNGKey(5)))
+    plain, both = out[False], out[True]
+    assert set(both) == set(plain) | {f"sampled_{m}" for m in plain}
+    for m in plain:
+        np.testing.assert_array_equal(both[m], plain[m], err_msg=m)
+    assert 0.0 <= both["sampled_success_rate"] <= 1.0
+    assert both["sampled_final_dist"] != both["final_dist"]  # other actions: other end points
+
+
 def test_auto_reset_draws_new_goals():
     """Inside a rollout, every episode restarts with a fresh goal (JaxGCRL #53 kept the first)."""
     env = envs.make_env("point_mass")
@@ -489,7 +503,7 @@ def run_cli(tmp_path, *extra):
 
 
 @pytest.mark.parametrize("extra", [
-    [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed"],
+    [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed", "--eval-sampled"],
     ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"], ["--joint-critic"],
     ["--algo", "sac"], ["--algo", "sac_her"], ["--algo", "td3"], ["--algo", "td3_her"],
 ])
@@ -502,6 +516,9 @@ def test_end_to_end_outputs(tmp_path, extra):
     for key in ["success_rate", "time_near_goal", "final_dist", "sps"]:
         assert np.isfinite(float(rows[-1][key]))
     assert 0.0 <= float(rows[-1]["success_rate"]) <= 1.0
+    if "--eval-sampled" in extra:
+        assert 0.0 <= float(rows[-1]["sampled_success_rate"]) <= 1.0
+        assert on_disk["final"]["sampled_success_rate"]["per_seed"]
     assert on_disk["compile_s"] > 0 and on_disk["steady_sps"] > 0 and on_disk["versions"]["jax"] == jax.__version__
 
 
