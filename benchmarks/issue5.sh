@@ -8,7 +8,7 @@
 #   STAGE=e2e    a 10M-step HCRL run end to end with 10 evaluations (no compile cache: honest compile)
 #   STAGE=joint  --joint-critic's update scan and training step (HCRL, MJX ant; BENCHMARKS.md §7g)
 #   STAGE=breakdown5  where the time of a 5-seed HCRL training step goes (collect / sample / updates)
-#   STAGE=learn  the learning check: ALGOS (default "crl hcrl"), 3 seeds, 10M env steps, brax
+#   STAGE=learn  the learning check: ALGOS (default "crl hcrl"), SEEDS (default 3) seeds, 10M env steps, brax
 #                spring ant, NUM_ENVS (default 256) envs per seed, each algo under its own limit
 #                (LIMIT_CRL, LIMIT_HCRL seconds); EXTRA adds Args fields, e.g. EXTRA=joint_critic=True
 # STAGE may list several stages, run in order: STAGE="learn seeds".
@@ -56,7 +56,7 @@ e2e)
 learn)
   for algo in ${ALGOS:-crl hcrl}; do  # each under its own limit, so the call ends inside its 600 s
     limit=$([ $algo = crl ] && echo ${LIMIT_CRL:-220} || echo ${LIMIT_HCRL:-340})
-    timeout $limit $T --algos $algo --num-envs ${NUM_ENVS:-256} --train-steps 10000000 --num-evals 10 --num-seeds 3 \
+    timeout $limit $T --algos $algo --num-envs ${NUM_ENVS:-256} --train-steps 10000000 --num-evals 10 --num-seeds ${SEEDS:-3} \
       --set backend=spring flat_adam=${FLAT:-True} logdir=$OUT/runs ${EXTRA:-} --out "$OUT/learn_$algo.json" 2>&1 | grep -v Warning
   done
   ;;
