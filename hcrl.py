@@ -227,6 +227,8 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         errors.append(f"--ablation {args.ablation} is an HCRL ablation; --algo crl has one stage")
     if args.joint_critic and args.algo != "hcrl":
         errors.append(f"--joint-critic joins HCRL's two critic stages; --algo {args.algo} has one critic")
+    if args.eval_sampled and args.algo.startswith("td3"):
+        errors.append(f"--eval-sampled samples a tanh-Gaussian policy; --algo {args.algo}'s is deterministic")
     if args.algo == "crl" and args.goal_sampling != "future":
         errors.append("--goal-sampling fixed is defined for HCRL's stage 2; --algo crl uses future")
     if args.goal_sampling == "fixed" and args.ablation == "state_goal":

@@ -573,6 +573,7 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--algo", "sac_her", "--energy", "dot"], "--energy"),
     (["--algo", "td3", "--her-ratio", "0.5"], "--her-ratio"),
     (["--algo", "sac", "--policy-delay", "3"], "--policy-delay"),
+    (["--algo", "td3", "--eval-sampled"], "--eval-sampled"),
     (["--tau", "0.1"], "--tau"),
     (["--algo", "sac_her", "--her-ratio", "1.5"], "--her-ratio"),
     (["--num-devices", "3"], "--num-devices 3: only 2 device"),
