@@ -373,34 +373,30 @@ def test_sampled_offsets_follow_gamma_k():
 # ---------------------------------------------------------------------------------------
 # Env invariants, for every registered task (one compiled probe per task)
 # ---------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def env_probe():
-    cache = {}
+def env_probe(name):
+    """The task and one jitted probe of it. Not kept after its test: each compiled MJX program
+    holds 1,200-1,700 memory maps of JIT code, and one process keeping every task's would pass
+    the kernel's limit of 65,530 (vm.max_map_count) and crash."""
+    env = envs.make_env(name)
+    n, steps = 8, 8  # 8 resets (goal variety), 2 of them rolled out 8 steps
 
-    def probe(name):
-        if name not in cache:
-            env = envs.make_env(name)
-            n, steps = 8, 8  # 8 resets (goal variety), 2 of them rolled out 8 steps
+    def f(key):
+        k_reset, k_act = jax.random.split(key)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        acts = jax.random.uniform(k_act, (steps, 2, env.action_size), minval=-1, maxval=1)
 
-            def f(key):
-                k_reset, k_act = jax.random.split(key)
-                s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
-                acts = jax.random.uniform(k_act, (steps, 2, env.action_size), minval=-1, maxval=1)
-                def one(s, a):
-                    s = jax.vmap(env.step)(s, a)
-                    return s, s.obs
+        def one(s, a):
+            s = jax.vmap(env.step)(s, a)
+            return s, s.obs
 
-                _, obs = jax.lax.scan(one, jax.tree.map(lambda x: x[:2], s0), acts)  # 2 envs roll out
-                ach = env.achieved_goal(s0.obs)
-                both = jax.tree.map(lambda x: jnp.concatenate([x, x]), s0)  # one vmap: one compile
-                moved = jax.vmap(env.with_goal)(both, jnp.concatenate([ach, ach + 10 * env.goal_reach_thresh + 1.0]))
-                on, off = (jax.tree.map(lambda x: x[sl], moved) for sl in (slice(0, n), slice(n, 2 * n)))
-                return s0, obs, on, off
+        _, obs = jax.lax.scan(one, jax.tree.map(lambda x: x[:2], s0), acts)  # 2 envs roll out
+        ach = env.achieved_goal(s0.obs)
+        both = jax.tree.map(lambda x: jnp.concatenate([x, x]), s0)  # one vmap: one compile
+        moved = jax.vmap(env.with_goal)(both, jnp.concatenate([ach, ach + 10 * env.goal_reach_thresh + 1.0]))
+        on, off = (jax.tree.map(lambda x: x[sl], moved) for sl in (slice(0, n), slice(n, 2 * n)))
+        return s0, obs, on, off
 
-            cache[name] = (env, jax.jit(f))
-        return cache[name]
-
-    return probe
+    return env, jax.jit(f)
 
 
 # The default suite probes one or more tasks of every family; the heavier members of the arm,
@@ -412,7 +408,7 @@ HEAVY = {"arm_push_easy", "arm_push_hard", "arm_binpick_easy", "arm_binpick_hard
 
 
 @pytest.mark.parametrize("name", sorted(envs.REGISTRY))
-def test_env_invariants(name, env_probe):
+def test_env_invariants(name):
     if name in HEAVY and not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("heavy task: set HCRL_ALL_ENVS=1 to probe every registered task")
     env, f = env_probe(name)

@@ -23,6 +23,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -112,6 +113,22 @@ def seed_keys(i, num_seeds=1):
     return jax.random.split(jax.random.PRNGKey(i), num_seeds) if num_seeds > 1 else jax.random.PRNGKey(i)
 
 
+def update_scan(tr, unroll, drop_metrics=False):
+    """The update loop of one training step, as `training_step` runs it: the mean of each
+    metric over the updates is an output, so XLA computes the metrics as the trainer does.
+    drop_metrics: return only (params, opt), so XLA removes the metrics as dead code, which is
+    how every figure before this option timed the loop (BENCHMARKS.md §7h)."""
+    def f(p, o, b, k):
+        carry, metrics = jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)
+        return carry if drop_metrics else (carry, jax.tree.map(jnp.mean, metrics))
+    return f
+
+
+def one_step(tr, drop_metrics=False):
+    """One training step (an epoch of one), with its metrics kept unless drop_metrics."""
+    return lambda ts: tr.train_epoch(ts, 1)[0] if drop_metrics else tr.train_epoch(ts, 1)
+
+
 def replay_and_minibatches(env, args, tr, num_seeds=1):
     """A state after 17 prefill unrolls (past min_replay_size), one training step's minibatches
     drawn from it as the trainer draws them, and their actor keys (each per seed)."""
@@ -127,16 +144,16 @@ def replay_and_minibatches(env, args, tr, num_seeds=1):
     return ts, sample, sample(ts.buffer, seed_keys(1, num_seeds)), keys
 
 
-def breakdown(env_name, algo, num_envs, extra, num_seeds=1):
+def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False):
     """Where one training step's time goes: collecting the unroll, sampling every minibatch,
     and the scan of updates (all stages), each jitted and timed on its own after a warm-up.
     With num_seeds > 1 each part runs over the seeds as hcrl.main batches them (vmap)."""
     env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
     ts, sample, b, keys = replay_and_minibatches(env, args, tr, num_seeds)
     unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
-    updates = over(lambda p, o, b, k: jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)[0], num_seeds)
-    step = over(lambda ts: tr.train_epoch(ts, 1)[0], num_seeds)
-    out = {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds,
+    updates = over(update_scan(tr, unroll, drop_metrics), num_seeds)
+    step = over(one_step(tr, drop_metrics), num_seeds)
+    out = {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds, "drop_metrics": drop_metrics,
            "updates_per_step": tr.updates_per_step, "env_steps_per_step": num_seeds * num_envs * args.unroll_length,
            "collect_s": timed(over(lambda ts: tr.prefill(ts, 1), num_seeds), ts),
            "sample_s": timed(sample, ts.buffer, seed_keys(3, num_seeds)),
@@ -176,7 +193,7 @@ def loop_body_ops(hlo_text):
     return dict(ops)
 
 
-def updates_only(env_name, algo, num_envs, extra, variants):
+def updates_only(env_name, algo, num_envs, extra, variants, drop_metrics=False):
     """Only the scan of one training step's minibatch updates, for each variant of the update
     (e.g. update_unroll=4) on the same replay: one prefill, so one env compile for all of them."""
     env, base, tr = trainer(env_name, algo, num_envs, extra)
@@ -186,21 +203,23 @@ def updates_only(env_name, algo, num_envs, extra, variants):
         trv = hcrl.make_train(args, env)
         opt = jax.jit(lambda k: trv.init(k).opt)(jax.random.PRNGKey(0))  # the variant's own (e.g. flat_adam)
         unroll = getattr(args, "update_unroll", 1)
-        updates = jax.jit(lambda p, o, b, k: jax.lax.scan(trv.update, (p, o), (b, k), unroll=unroll)[0])
+        updates = jax.jit(update_scan(trv, unroll, drop_metrics))
         s = timed(updates, ts.params, opt, b, keys)
         ops = loop_body_ops(updates.lower(ts.params, opt, b, keys).compile().as_text())
-        yield {"env": env_name, "algo": algo, "num_envs": num_envs, "variant": variant, "updates_s": s,
+        yield {"env": env_name, "algo": algo, "num_envs": num_envs, "variant": variant,
+               "drop_metrics": drop_metrics, "updates_s": s,
                "per_update_us": 1e6 * s / tr.updates_per_step,
                "kernels_per_update": sum(ops.values()) / unroll, "loop_body_ops": ops}
 
 
-def seeds_step(env_name, algo, num_envs, extra, num_seeds):
+def seeds_step(env_name, algo, num_envs, extra, num_seeds, drop_metrics=False):
     """One training step of num_seeds seeds, batched as hcrl.main batches them: aggregate env steps/s."""
     env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
     ts = jax.jit(hcrl.over_seeds(lambda k: tr.prefill(tr.init(k), 17), num_seeds))(keys)
-    step_s = timed(jax.jit(hcrl.over_seeds(lambda ts: tr.train_epoch(ts, 1)[0], num_seeds)), ts, repeats=3)
-    return {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds, "training_step_s": step_s,
+    step_s = timed(jax.jit(hcrl.over_seeds(one_step(tr, drop_metrics), num_seeds)), ts, repeats=3)
+    return {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds,
+            "drop_metrics": drop_metrics, "training_step_s": step_s,
             "aggregate_sps": num_seeds * num_envs * args.unroll_length / step_s}
 
 
@@ -248,6 +267,9 @@ def main():
                    help="time one training step per seed count, seeds batched as hcrl.main batches them")
     p.add_argument("--updates-only", nargs="*", default=None, metavar="K=V[,K=V]",
                    help="time only the update scan, once per variant of Args fields ('' = as --set)")
+    p.add_argument("--drop-metrics", action="store_true",
+                   help="time --breakdown/--updates-only/--seeds-step without the training metrics, "
+                        "as the figures before this option did (XLA drops unused outputs)")
     p.add_argument("--sync-dir", default="", help="sweep worker: compile, wait for --workers, time under a lock")
     p.add_argument("--workers", type=int, default=1, help="sweep workers sharing --sync-dir")
     p.add_argument("--out", default="bench.json")
@@ -277,14 +299,14 @@ def main():
                 add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats))
     runs = [(algo, n) for algo in a.algos for n in a.num_envs]
     for algo, n in runs if a.breakdown else []:
-        add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds))
+        add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics))
     variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
     for algo, n in runs if a.updates_only is not None else []:
-        for row in updates_only(a.env, algo, n, extra, variants):
+        for row in updates_only(a.env, algo, n, extra, variants, a.drop_metrics):
             add("updates", row)
     for num_seeds in a.seeds_step:
         for algo, n in runs:
-            add("seeds", seeds_step(a.env, algo, n, extra, num_seeds))
+            add("seeds", seeds_step(a.env, algo, n, extra, num_seeds, a.drop_metrics))
     for algo, n in runs if a.train_steps else []:
         r = train(a.env, algo, n, a.train_steps, a.num_evals, a.num_seeds, extra)
         add("train", r, {k: v for k, v in r.items() if k != "evals"})
