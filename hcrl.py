@@ -90,9 +90,6 @@ class Args:
     """Sec. 5.4: state_goal (aba-1) stage 2 uses psi2(s); stop_grad (aba-2) no stage-2 gradient into psi1"""
     goal_sampling: Literal["future", "fixed"] = "future"
     """future: hindsight goals from the same trajectory; fixed: Sec. 4.2 commanded-goal variant"""
-    joint_critic: bool = False
-    """hcrl: one Adam step on Eq. (8) + Eq. (9) together, instead of Algorithm 1's stage 1 then
-    stage 2 (not the paper's algorithm: a speed lever; BENCHMARKS.md §7g)"""
     intermediate_dim: int = 128
     """dimension of psi1/psi2 (the stage-1 space); the paper's Fig. 5 sweeps it"""
     repr_dim: int = 64
@@ -135,6 +132,9 @@ class Args:
     """each Adam works on its parameters raveled into one vector (optax.flatten): fewer, larger
     kernels per update, 5% faster HCRL updates on an H100; same maths up to float rounding
     (speed only; BENCHMARKS.md §3c, §7)"""
+    metrics_every_update: bool = False
+    """log each training step's metrics as the mean over all its updates, not as its last
+    update's; computing them in every update slows training (BENCHMARKS.md §7h)"""
     num_devices: int = 1
     """data parallel over this many devices (jax.devices()): each holds num_envs / N envs and
     their replay, takes batch_size / N rows of every minibatch, and gradients are averaged"""
@@ -225,8 +225,6 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         errors.append(f"--logsumexp-penalty {args.logsumexp_penalty} must be >= 0")
     if args.algo == "crl" and args.ablation != "none":
         errors.append(f"--ablation {args.ablation} is an HCRL ablation; --algo crl has one stage")
-    if args.joint_critic and args.algo != "hcrl":
-        errors.append(f"--joint-critic joins HCRL's two critic stages; --algo {args.algo} has one critic")
     if args.eval_sampled and args.algo.startswith("td3"):
         errors.append(f"--eval-sampled samples a tanh-Gaussian policy; --algo {args.algo}'s is deterministic")
     if args.algo == "crl" and args.goal_sampling != "future":
@@ -641,14 +639,6 @@ def crl_loss(critic, nets: Nets, args: Args, b: Batch):
     return critic_objective(args, logits), contrastive_metrics(logits)
 
 
-def joint_loss(critic, nets: Nets, args: Args, b: Batch):
-    """--joint-critic: Eq. (8) + Eq. (9) at the same critic, for one gradient step. psi1(s, a)
-    enters both with the same parameters, so XLA computes its forward pass once."""
-    loss1, m1 = stage1_loss(critic, nets, args, b)
-    loss2, m2 = stage2_loss(critic, nets, args, b)
-    return loss1 + loss2, (loss1, loss2, m1, m2)
-
-
 def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
     """The encoders a stage's loss has a gradient into. Each stage's Adam runs over these only:
     an encoder the loss does not reach has zero gradient, zero moments and a zero Adam step,
@@ -657,18 +647,13 @@ def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
         return ("psi1", "phi2")
     if stage == "stage1":
         return ("psi1", "psi2")
-    if stage == "joint":  # both stages' encoders, in the critic's order
-        return tuple(n for n in ("psi1", "psi2", "phi1", "phi2")
-                     if n in critic_reach(args, "stage1") + critic_reach(args, "stage2"))
     first = {"state_goal": ("psi2",), "stop_grad": ()}.get(args.ablation, ("psi1",))
     return first + ("phi1", "phi2")
 
 
 def critic_steps(args: Args) -> Tuple[str, ...]:
     """The critic's steps per minibatch, each with its own Adam: Algorithm 1's two stages, or one."""
-    if args.algo == "hcrl":
-        return ("joint",) if args.joint_critic else ("stage1", "stage2")
-    return ("stage1",)
+    return ("stage1", "stage2") if args.algo == "hcrl" else ("stage1",)
 
 
 def reached(critic, args: Args, stage: str):
@@ -815,6 +800,7 @@ class Train(NamedTuple):
     prefill: Any  # (TrainState, num_unrolls) -> TrainState
     update: Any  # ((params, opt), (Batch, key)) -> ((params, opt), metrics): one minibatch, all stages
     # (BASELINE sac/td3: a TDBatch instead of a Batch)
+    update_loop: Any  # ((params, opt), (Batches, keys)) -> ((params, opt), metrics): a step's updates
     train_epoch: Any  # (TrainState, num_steps) -> (TrainState, metrics per training step)
     evaluate: Any  # (actor_params, key) -> eval metrics
     nets: Nets
@@ -913,13 +899,10 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             return {**critic, **optax.apply_updates(sub, upd)}, loss, m
 
         if args.algo == "hcrl":
-            if args.joint_critic:  # not Algorithm 1: Eqs. (8) and (9) in one step
-                critic, _, (loss1, loss2, m1, m2) = step(joint_loss, "joint", critic)
-            else:
-                # STAGE 1: (s, a) against future states, Eq. (8)
-                critic, loss1, m1 = step(stage1_loss, "stage1", critic)
-                # STAGE 2: the stage-1 representation against goals, Eq. (9)
-                critic, loss2, m2 = step(stage2_loss, "stage2", critic)
+            # STAGE 1: (s, a) against future states, Eq. (8)
+            critic, loss1, m1 = step(stage1_loss, "stage1", critic)
+            # STAGE 2: the stage-1 representation against goals, Eq. (9)
+            critic, loss2, m2 = step(stage2_loss, "stage2", critic)
             metrics.update({"stage1_loss": loss1, "stage2_loss": loss2,
                             **{f"stage1_{k}": v for k, v in m1.items()},
                             **{f"stage2_{k}": v for k, v in m2.items()}})
@@ -949,11 +932,8 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         n = updates_per_step * args.batch_size
         b = sample_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices, dev)
         b = jax.tree.map(lambda x: dev.rows(x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), 1), b)
-        (params, opt), metrics = jax.lax.scan(
-            update, (ts.params, ts.opt), (b, jax.random.split(k_actor, updates_per_step)),
-            unroll=args.update_unroll)
-        ts = ts._replace(params=params, opt=opt, key=key)
-        return ts, dev.mean(jax.tree.map(jnp.mean, metrics))
+        (params, opt), metrics = update_loop((ts.params, ts.opt), (b, jax.random.split(k_actor, updates_per_step)))
+        return ts._replace(params=params, opt=opt, key=key), dev.mean(metrics)
 
     # BASELINE sac/td3: the update and training step of SAC and TD3 (+ HER)
     def baseline_update(carry, batch_and_key):
@@ -1006,11 +986,21 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         b = sample_td_batch(ts.buffer, k_batch, n, args.discounting, state_dim, env.goal_indices,
                             env.goal_reach_thresh, args.her_ratio or 0.0, env.goal_distance, dev)
         b = jax.tree.map(lambda x: dev.rows(x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), 1), b)
-        (params, opt), metrics = jax.lax.scan(
-            baseline_update, (ts.params, ts.opt), (b, jax.random.split(k_upd, updates_per_step)),
-            unroll=args.update_unroll)
-        ts = ts._replace(params=params, opt=opt, key=key)
-        return ts, dev.mean(jax.tree.map(jnp.mean, metrics))
+        (params, opt), metrics = update_loop((ts.params, ts.opt), (b, jax.random.split(k_upd, updates_per_step)))
+        return ts._replace(params=params, opt=opt, key=key), dev.mean(metrics)
+
+    update_fn = baseline_update if args.algo in BASELINES else update  # BASELINE sac/td3
+
+    def update_loop(carry, batches_and_keys):
+        """A training step's minibatch updates, in order (a scan). Its metrics are those of the
+        last update: XLA drops the others' as dead code, which saves their kernels in every
+        update (BENCHMARKS.md §7h). --metrics-every-update returns the mean over all updates."""
+        if args.metrics_every_update:
+            carry, metrics = jax.lax.scan(update_fn, carry, batches_and_keys, unroll=args.update_unroll)
+            return carry, jax.tree.map(jnp.mean, metrics)
+        head, last = (jax.tree.map(lambda x: x[sl], batches_and_keys) for sl in (slice(None, -1), -1))
+        carry, _ = jax.lax.scan(lambda c, x: (update_fn(c, x)[0], None), carry, head, unroll=args.update_unroll)
+        return update_fn(carry, last)
 
     def train_epoch(ts: TrainState, num_steps: int):
         """One jitted epoch: num_steps x (collect an unroll, then updates_per_step updates).
@@ -1050,8 +1040,7 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
             res.update({f"sampled_{m}": v for m, v in sampled.items()})
         return dev.mean(res)
 
-    update_fn = baseline_update if args.algo in BASELINES else update  # BASELINE sac/td3
-    return Train(init, prefill, update_fn, train_epoch, evaluate, nets, updates_per_step, specs)
+    return Train(init, prefill, update_fn, update_loop, train_epoch, evaluate, nets, updates_per_step, specs)
 
 
 # =========================================================================================
@@ -1131,21 +1120,29 @@ def load_params(path: str, template):
         return flax.serialization.from_bytes(template, f.read())
 
 
-def versions() -> Dict[str, str]:
+def versions() -> Dict[str, Any]:
     import brax
     import mujoco
 
     out = {"python": platform.python_version(), "jax": jax.__version__, "flax": flax.__version__,
            "optax": optax.__version__, "brax": brax.__version__, "mujoco": mujoco.__version__,
            "device": str(jax.devices()[0].device_kind)}
+    return {**out, **git_state(os.path.dirname(os.path.abspath(__file__)))}
+
+
+def git_state(folder: str) -> Dict[str, Any]:
+    """The commit checked out at `folder`, and whether tracked files differ from it: a commit
+    alone would misname a run of uncommitted changes."""
+    def git(*cmd):
+        r = subprocess.run(["git", *cmd], capture_output=True, text=True, cwd=folder)
+        return r.stdout.strip() if r.returncode == 0 else None
     try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                           cwd=os.path.dirname(os.path.abspath(__file__)))
-        commit = r.stdout.strip()
-        out["git_commit"] = commit if r.returncode == 0 and len(commit) == 40 else "unknown"
+        commit, status = git("rev-parse", "HEAD"), git("status", "--porcelain", "--untracked-files=no")
     except OSError:
-        out["git_commit"] = "unknown"
-    return out
+        commit = status = None
+    if commit is None or len(commit) != 40 or status is None:
+        return {"git_commit": "unknown", "git_dirty": "unknown"}
+    return {"git_commit": commit, "git_dirty": bool(status)}
 
 
 def fmt_time(seconds: float) -> str:

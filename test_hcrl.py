@@ -170,8 +170,7 @@ def test_stage2_gradient_flow(ablation, reached, untouched):
 
 
 @pytest.mark.parametrize("argv", [[], ["--ablation", "stop_grad"], ["--ablation", "state_goal"],
-                                  ["--goal-sampling", "fixed"], ["--algo", "crl"],
-                                  ["--joint-critic"], ["--joint-critic", "--ablation", "stop_grad"]])
+                                  ["--goal-sampling", "fixed"], ["--algo", "crl"]])
 def test_each_stage_optimiser_covers_exactly_the_encoders_its_loss_reaches(argv):
     """critic_reach decides which encoders each stage's Adam updates: it must equal the set
     with a non-zero gradient, or a stage would silently skip (or waste work on) an encoder.
@@ -180,7 +179,6 @@ def test_each_stage_optimiser_covers_exactly_the_encoders_its_loss_reaches(argv)
     per_array = hcrl.make_train(dataclasses.replace(args, flat_adam=False), envs.make_env("point_mass"))
     opt_per_array = per_array.init(jax.random.PRNGKey(0)).opt
     losses = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
-    losses["joint"] = hcrl.joint_loss
     assert set(opt_per_array) - {"actor", "alpha"} == set(hcrl.critic_steps(args))
     for stage in hcrl.critic_steps(args):
         g = grad_norms(losses[stage], ts.params["critic"], train.nets, args, b)
@@ -207,29 +205,35 @@ def test_actor_loss_has_no_critic_gradient_and_moves_the_actor():
     assert sum(float(jnp.abs(x).sum()) for x in jax.tree.leaves(g_actor)) > 0
 
 
-@pytest.mark.parametrize("argv", [[], ["--ablation", "stop_grad"], ["--ablation", "state_goal"],
-                                  ["--goal-sampling", "fixed"]])
-def test_joint_critic_steps_on_the_sum_of_both_stages(argv):
-    """--joint-critic: one gradient of Eq. (8) + Eq. (9) at the same critic, i.e. the sum of
-    each stage's own gradient (zero where a stage does not reach), and the same two losses."""
-    args, train, ts, b = nets_and_batch(argv)
-    critic = ts.params["critic"]
-    (total, (l1, l2, _, _)), g = jax.value_and_grad(hcrl.joint_loss, has_aux=True)(critic, train.nets, args, b)
-    g1 = jax.grad(lambda c: hcrl.stage1_loss(c, train.nets, args, b)[0])(critic)
-    g2 = jax.grad(lambda c: hcrl.stage2_loss(c, train.nets, args, b)[0])(critic)
-    np.testing.assert_allclose(float(l1), float(hcrl.stage1_loss(critic, train.nets, args, b)[0]), rtol=1e-6)
-    np.testing.assert_allclose(float(l2), float(hcrl.stage2_loss(critic, train.nets, args, b)[0]), rtol=1e-6)
-    np.testing.assert_allclose(float(total), float(l1 + l2), rtol=1e-6)
-    for x, y1, y2 in zip(jax.tree.leaves(g), jax.tree.leaves(g1), jax.tree.leaves(g2)):
-        np.testing.assert_allclose(x, y1 + y2, rtol=1e-5, atol=1e-7)
-    assert float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g))) > 0
-
-
 def filled_buffer(train, ts, unrolls=3):
     return train.prefill(ts, unrolls)
 
 
-@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"], ["--joint-critic"]])
+@pytest.mark.parametrize("every", [False, True])
+def test_update_loop_runs_the_updates_in_order_and_keeps_the_last_ones_metrics(every):
+    """A training step's update loop ends where updating on each minibatch in turn ends. Its
+    metrics are the last update's, or with --metrics-every-update the mean over the updates."""
+    args, _, ts, b = nets_and_batch(["--metrics-every-update"] if every else [])
+    train = hcrl.make_train(args, envs.make_env("point_mass"))
+    n = 3
+    bs = jax.tree.map(lambda x: jnp.stack([x * (1 + 0.5 * i) for i in range(n)]), b)  # distinct minibatches
+    keys = jax.random.split(jax.random.PRNGKey(2), n)
+    (params, opt), metrics = jax.jit(train.update_loop)((ts.params, ts.opt), (bs, keys))
+    carry, each = (ts.params, ts.opt), []
+    for i in range(n):
+        carry, m = jax.jit(train.update)(carry, jax.tree.map(lambda x: x[i], (bs, keys)))
+        each.append(m)
+    for x, y in zip(jax.tree.leaves((params, opt)), jax.tree.leaves(carry)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    assert set(metrics) == set(each[-1])
+    for k in metrics:
+        want = np.mean([float(m[k]) for m in each]) if every else float(each[-1][k])
+        np.testing.assert_allclose(float(metrics[k]), want, rtol=1e-5, atol=1e-6, err_msg=k)
+    if every:  # the updates differ, so the mean is not the last update's
+        assert any(float(metrics[k]) != float(each[-1][k]) for k in metrics)
+
+
+@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
 def test_full_update_moves_what_each_stage_reaches(algo_args):
     """One update (both stages, actor, alpha) on real replay: stage 2 has its own Adam moments,
     so psi2 moves only through stage 1; under stop_grad psi1 moves only through stage 1 too."""
@@ -498,9 +502,26 @@ def run_cli(tmp_path, *extra):
     return summary, rows, on_disk
 
 
+def test_git_state_names_the_commit_and_uncommitted_changes(tmp_path):
+    """A run records its commit, and whether tracked files differed from it; outside a
+    checkout both are "unknown", never a guess."""
+    assert hcrl.git_state(str(tmp_path)) == {"git_commit": "unknown", "git_dirty": "unknown"}
+    git = lambda *cmd: subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *cmd],  # noqa: E731
+                                      cwd=tmp_path, check=True, capture_output=True)
+    git("init", "-q")
+    (tmp_path / "f.py").write_text("a = 1\n")
+    git("add", "f.py")
+    git("commit", "-q", "-m", "c")
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    (tmp_path / "untracked.txt").write_text("x")  # untracked files do not make a run dirty
+    assert hcrl.git_state(str(tmp_path)) == {"git_commit": head, "git_dirty": False}
+    (tmp_path / "f.py").write_text("a = 2\n")
+    assert hcrl.git_state(str(tmp_path)) == {"git_commit": head, "git_dirty": True}
+
+
 @pytest.mark.parametrize("extra", [
     [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed", "--eval-sampled"],
-    ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"], ["--joint-critic"],
+    ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"],
     ["--algo", "sac"], ["--algo", "sac_her"], ["--algo", "td3"], ["--algo", "td3_her"],
 ])
 def test_end_to_end_outputs(tmp_path, extra):
@@ -576,7 +597,6 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--num-devices", "2", "--num-envs", "5", "--batch-size", "9"], "--num-envs 5 must be divisible by --num-devices"),
     (["--num-devices", "2", "--batch-size", "9"], "--batch-size 9 must be divisible by --num-devices"),
     (["--global-negatives"], "--global-negatives"),
-    (["--algo", "crl", "--joint-critic"], "--joint-critic"),
     (["--algo", "sac", "--num-devices", "2", "--global-negatives"], "--global-negatives"),
 ])
 def test_bad_input_names_the_flag(tmp_path, argv, flag):

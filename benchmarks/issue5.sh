@@ -6,13 +6,12 @@
 #   STAGE=seeds  with today's defaults: one training step of 1 and of 5 seeds (hcrl)
 #   STAGE=scaling_crl  crl's training step at 256/1024/4096 envs (its default update_unroll is now 4)
 #   STAGE=e2e    a 10M-step HCRL run end to end with 10 evaluations (no compile cache: honest compile)
-#   STAGE=joint  --joint-critic's update scan and training step (HCRL, MJX ant; BENCHMARKS.md §7g)
 #   STAGE=breakdown5  where the time of a 5-seed HCRL training step goes (collect / sample / updates)
-#   STAGE=metrics  the training metrics' cost: updates and one training step, hcrl and crl, with the
-#                metrics (as the trainer runs) and with --drop-metrics (as figures before §7h were timed)
+#   STAGE=metrics  the training metrics' cost: the update scan with the last update's metrics (the default)
+#                and with every update's (--metrics-every-update), and one training step, hcrl and crl
 #   STAGE=learn  the learning check: ALGOS (default "crl hcrl"), SEEDS (default 3) seeds, 10M env steps, brax
 #                spring ant, NUM_ENVS (default 256) envs per seed, each algo under its own limit
-#                (LIMIT_CRL, LIMIT_HCRL seconds); EXTRA adds Args fields, e.g. EXTRA=joint_critic=True
+#                (LIMIT_CRL, LIMIT_HCRL seconds); EXTRA adds Args fields, e.g. EXTRA=eval_sampled=True
 # STAGE may list several stages, run in order: STAGE="learn seeds".
 # FLAT=True|False sets --flat-adam in the e2e and learn stages (default: the default, True).
 set -u
@@ -46,16 +45,11 @@ breakdown5)
   export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
   timeout ${LIMIT_BREAKDOWN:-200} $T --algos hcrl --breakdown --num-seeds 5 --out "$OUT/breakdown5.json" 2>&1 | grep '^{\|^breakdown'
   ;;
-joint)  # --joint-critic against Algorithm 1's two steps: the update scan, then one training step
+metrics)  # today's default (the last update's metrics) against --metrics-every-update (how the trainer ran
+  # before it): the update scan of each, and the default's training step, for hcrl and crl
   export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
-  timeout 150 $T --algos hcrl --updates-only "" joint_critic=True --out "$OUT/joint_updates.json" 2>&1 | grep '^{'
-  timeout 150 $T --algos hcrl --seeds-step 1 --set joint_critic=True --out "$OUT/joint_step.json" 2>&1 | grep '^{'
-  ;;
-metrics)
-  export JAX_COMPILATION_CACHE_DIR=/tmp/jcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
-  for drop in "" --drop-metrics; do
-    timeout ${LIMIT_METRICS:-140} $T --algos hcrl crl --updates-only "" --seeds-step 1 $drop --out "$OUT/metrics${drop}.json" 2>&1 | grep '^{'
-  done
+  timeout ${LIMIT_METRICS:-220} $T --algos hcrl crl --updates-only "" metrics_every_update=True --seeds-step 1 \
+    --out "$OUT/metrics.json" 2>&1 | grep '^{'
   ;;
 e2e)
   timeout ${LIMIT_E2E:-400} $T --algos hcrl --train-steps 10000000 --num-evals 10 --set flat_adam=${FLAT:-True} \

@@ -114,13 +114,17 @@ def seed_keys(i, num_seeds=1):
 
 
 def update_scan(tr, unroll, drop_metrics=False):
-    """The update loop of one training step, as `training_step` runs it: the mean of each
-    metric over the updates is an output, so XLA computes the metrics as the trainer does.
+    """The update loop of one training step, as `training_step` runs it (`tr.update_loop`; on
+    commits before it, the scan of every update with the mean of each metric as an output).
     drop_metrics: return only (params, opt), so XLA removes the metrics as dead code, which is
     how every figure before this option timed the loop (BENCHMARKS.md §7h)."""
     def f(p, o, b, k):
-        carry, metrics = jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)
-        return carry if drop_metrics else (carry, jax.tree.map(jnp.mean, metrics))
+        if hasattr(tr, "update_loop"):
+            carry, metrics = tr.update_loop((p, o), (b, k))
+        else:
+            carry, metrics = jax.lax.scan(tr.update, (p, o), (b, k), unroll=unroll)
+            metrics = jax.tree.map(jnp.mean, metrics)
+        return carry if drop_metrics else (carry, metrics)
     return f
 
 
