@@ -134,7 +134,8 @@ class Args:
     (speed only; BENCHMARKS.md §3c, §7)"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
-    update's; computing them in every update slows training (BENCHMARKS.md §7h)"""
+    update's: computing them in every update makes HCRL's updates 6% slower on an H100
+    (BENCHMARKS.md §7i)"""
     num_devices: int = 1
     """data parallel over this many devices (jax.devices()): each holds num_envs / N envs and
     their replay, takes batch_size / N rows of every minibatch, and gradients are averaged"""
@@ -994,7 +995,7 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
     def update_loop(carry, batches_and_keys):
         """A training step's minibatch updates, in order (a scan). Its metrics are those of the
         last update: XLA drops the others' as dead code, which saves their kernels in every
-        update (BENCHMARKS.md §7h). --metrics-every-update returns the mean over all updates."""
+        update (BENCHMARKS.md §7i). --metrics-every-update returns the mean over all updates."""
         if args.metrics_every_update:
             carry, metrics = jax.lax.scan(update_fn, carry, batches_and_keys, unroll=args.update_unroll)
             return carry, jax.tree.map(jnp.mean, metrics)

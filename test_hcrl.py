@@ -213,8 +213,7 @@ def filled_buffer(train, ts, unrolls=3):
 def test_update_loop_runs_the_updates_in_order_and_keeps_the_last_ones_metrics(every):
     """A training step's update loop ends where updating on each minibatch in turn ends. Its
     metrics are the last update's, or with --metrics-every-update the mean over the updates."""
-    args, _, ts, b = nets_and_batch(["--metrics-every-update"] if every else [])
-    train = hcrl.make_train(args, envs.make_env("point_mass"))
+    _, train, ts, b = nets_and_batch(["--metrics-every-update"] if every else [])
     n = 3
     bs = jax.tree.map(lambda x: jnp.stack([x * (1 + 0.5 * i) for i in range(n)]), b)  # distinct minibatches
     keys = jax.random.split(jax.random.PRNGKey(2), n)
