@@ -14,9 +14,9 @@ hcrl.py (the goal-env glue), so a task stays a pure function of (rng) and (state
 # - Reward is sparse (= success) for every task, as the base does. JaxGCRL's simple_*_maze and
 #   humanoid_*_maze always use a dense reward (simple: -dist + 1 - 0.5*|a|^2; humanoid maze:
 #   -dist + 5 - 0.1*|ctrl|^2); the others are sparse in practice (dense_reward never enabled).
-# - MJX is the default backend (JaxGCRL defaults to spring for ant*, simple*, humanoid*), so the
-#   contact dynamics differ from JaxGCRL's default runs; spring/positional/generalized are still
-#   offered with JaxGCRL's per-backend timestep x frames and gear changes.
+# - Each task's default physics (`default_backend`, chosen by backend "auto") is JaxGCRL's: brax
+#   spring for ant*, simple*, humanoid*, MJX for ant_push and cheetah. MJX and the other brax
+#   pipelines are offered with JaxGCRL's per-backend timestep x frames and gear changes.
 # - Every reset draws a fresh start and goal (JaxGCRL's auto-reset replays the first reset's
 #   start/goal for the whole run in each env slot); the training glue calls reset per episode.
 # - ant_ball: the ball's y offset uses the ball's own angle phi (JaxGCRL uses the target angle
@@ -48,7 +48,7 @@ hcrl.py (the goal-env glue), so a task stays a pure function of (rng) and (state
 #   the pre-step state, one step stale, ENVS.md §8.6).
 # - goal_reach_thresh added where JaxGCRL lacked it (§8.11): pusher_reacher 0.1, pusher2 0.1
 #   (per object), arm_grasp 1.0 on a normalised compound distance (see ArmGrasp).
-# - reacher/pusher*: default backend mjx (JaxGCRL: generalized); spring/positional/generalized are
+# - reacher/pusher*: default backend generalized (JaxGCRL's); mjx/spring/positional are
 #   accepted. On spring/positional we use JaxGCRL's/brax's 0.005x4 (reacher, gear 25) and
 #   0.001x50 (pusher, gear 20), so dt stays 0.02 / 0.05 on every backend.
 # - metrics are the base's {dist, success, success_easy}; JaxGCRL's reward_dist/ctrl/near and
@@ -101,22 +101,36 @@ hcrl.py (the goal-env glue), so a task stays a pure function of (rng) and (state
 from __future__ import annotations
 
 import abc
+import contextlib
 import copy
 import functools
+import io
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from typing import Callable, Dict, List, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
-from brax import actuator as brax_actuator
-from brax import math as brax_math
-from brax.envs.base import Env, PipelineEnv, State
-from brax.io import mjcf
+
+# mujoco.mjx prints "Failed to import warp" at import when the optional Warp GPU backend is
+# absent; it is never used here, so those lines are dropped and anything else is passed on.
+with contextlib.redirect_stdout(io.StringIO()) as _chatter:
+    import mujoco
+    from brax import actuator as brax_actuator
+    from brax import math as brax_math
+    from brax.envs.base import Env, PipelineEnv, State
+    from brax.io import mjcf
+for _line in _chatter.getvalue().splitlines():
+    if not _line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+        print(_line)
+# brax's loader warns on every model that its pipelines are unmaintained: true, and no news to
+# a user who asked for them
+warnings.filterwarnings("ignore", message="Brax System, piplines and environments are not actively")
 
 BACKENDS = ("mjx", "spring", "positional", "generalized")
+AUTO = "auto"  # a task's own default physics: the backend of JaxGCRL's published runs
 
 
 class GoalEnv(Env):
@@ -131,6 +145,7 @@ class GoalEnv(Env):
     goal_qpos: slice = slice(-2, None)  # where a target body on slide joints holds the goal
     goal_varies: bool = True  # False for a task whose goal is the same on every reset (cheetah)
     energy: str = "norm"  # the paper's per-family choice (Appendix D.1), used by --energy auto
+    default_backend: str = "mjx"  # JaxGCRL's default physics for the task, used by --backend auto
 
     # --- what a task defines -------------------------------------------------------------
     @abc.abstractmethod
@@ -228,6 +243,7 @@ class PointMass(GoalEnv):
     energy = "norm"
     dt = 0.1
     backend = "analytic"
+    default_backend = "analytic"
 
     def __init__(self, backend: str = "analytic"):
         if backend not in ("analytic", "mjx"):
@@ -334,6 +350,7 @@ class AntBase(PhysicsGoalEnv):
     ant's own qpos[:15] and qvel[:14], then task-specific extras and the goal."""
 
     energy = "norm"
+    default_backend = "spring"
     goal_reach_thresh = 0.5
     success_easy_thresh = 2.0
     healthy_z_range = (0.2, 1.0)
@@ -654,6 +671,7 @@ class AntPush(AntBase):
     state_dim = 31
     goal_indices = (0, 1)  # torso xy
     mjx_solver = (4, 8)
+    default_backend = "mjx"
 
     def __init__(self, backend: str = "mjx"):
         if backend != "mjx":
@@ -768,6 +786,7 @@ class Humanoid(PhysicsGoalEnv):
     goal_reach_thresh = 0.5
     success_easy_thresh = 2.0
     energy = "norm"
+    default_backend = "spring"
     healthy_z_range = (1.0, 2.0)
     goal_radius = (1.0, 5.0)
     mjx_solver = (1, 4)
@@ -958,6 +977,7 @@ class Reacher(PhysicsGoalEnv):
     success_easy_thresh = 0.1
     episode_length = 1000
     energy = "norm"
+    default_backend = "generalized"
     tip_offset = (0.11, 0.0, 0.0)  # fingertip (fused into body1) in body1's frame
 
     def __init__(self, backend: str = "mjx"):
@@ -1033,6 +1053,7 @@ class PusherBase(PhysicsGoalEnv):
     """Shared pusher logic: per-backend dt, arm qvel noise, CoM readings, the 0.17 rule."""
 
     energy = "l2"
+    default_backend = "generalized"
     goal_reach_thresh = 0.1
     success_easy_thresh = 0.2
     episode_length = 1000
@@ -1651,24 +1672,31 @@ REGISTRY: Dict[str, Callable[..., GoalEnv]] = {
        for m in ("u_maze", "big_maze", "hardest_maze")},
     "cheetah": Cheetah,
     "reacher": Reacher,
-    "pusher_easy": lambda backend="mjx": Pusher("easy", backend=backend),
-    "pusher_hard": lambda backend="mjx": Pusher("hard", backend=backend),
+    "pusher_easy": functools.partial(Pusher, "easy"),
+    "pusher_hard": functools.partial(Pusher, "hard"),
     "pusher_reacher": PusherReacher,
     "pusher2": Pusher2,
     "arm_reach": ArmReach,
     "arm_grasp": ArmGrasp,
-    "arm_push_easy": lambda backend="mjx", **kw: ArmPush("easy", backend=backend, **kw),
-    "arm_push_hard": lambda backend="mjx", **kw: ArmPush("hard", backend=backend, **kw),
-    "arm_binpick_easy": lambda backend="mjx", **kw: ArmBinpick("easy", backend=backend, **kw),
-    "arm_binpick_hard": lambda backend="mjx", **kw: ArmBinpick("hard", backend=backend, **kw),
+    "arm_push_easy": functools.partial(ArmPush, "easy"),
+    "arm_push_hard": functools.partial(ArmPush, "hard"),
+    "arm_binpick_easy": functools.partial(ArmBinpick, "easy"),
+    "arm_binpick_hard": functools.partial(ArmBinpick, "hard"),
 }
 
 
-def make_env(name: str, backend: str = "mjx") -> GoalEnv:
-    """Build a registered task; unknown names fail with the list of valid ones."""
+def default_backend(name: str) -> str:
+    """The physics a task runs on under backend "auto": JaxGCRL's default for it."""
+    factory = REGISTRY[name]
+    return getattr(factory, "func", factory).default_backend
+
+
+def make_env(name: str, backend: str = AUTO) -> GoalEnv:
+    """Build a registered task; unknown names fail with the list of valid ones. backend "auto"
+    is the task's `default_backend`."""
     if name not in REGISTRY:
         raise ValueError(f"--env {name!r} is unknown; valid names: {', '.join(sorted(REGISTRY))}")
-    env = REGISTRY[name](backend=backend)
+    env = REGISTRY[name](backend=default_backend(name) if backend == AUTO else backend)
     env.name = name
     return env
 

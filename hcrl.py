@@ -36,6 +36,8 @@ import tyro
 
 import envs as envs_lib
 
+EnvName = Literal[tuple(sorted(envs_lib.REGISTRY))]  # --help and shell completion list the tasks
+
 
 # =========================================================================================
 # ARGS
@@ -64,26 +66,30 @@ class Args:
     """where run folders (CSV, TensorBoard, JSON summary, checkpoints) go"""
 
     # Environment
-    env: str = "ant"
-    """task name (see envs.py: REGISTRY)"""
-    backend: Literal["mjx", "spring", "positional", "generalized"] = "mjx"
-    """physics pipeline"""
+    env: EnvName = "ant"
+    """the task (envs.py holds each one's observation, goal and success rule)"""
+    backend: Literal["auto", "mjx", "spring", "positional", "generalized"] = "auto"
+    """physics pipeline; auto = the task's physics in JaxGCRL's published runs (brax spring for
+    the ant, simple-maze and humanoid families, generalized for reacher and the pushers, MJX for
+    ant_push, cheetah and the arms). MuJoCo's own physics (mjx) is offered too; on it the ant
+    falls out of its health range early and learns nothing in 10M steps (README)"""
     num_envs: int = 256
     """parallel training environments"""
     episode_length: Optional[int] = None
     """steps per episode; default: the task's own (1000 for every JaxGCRL task, Table 1)"""
     num_eval_envs: int = 256
-    """evaluation episodes per evaluation (one per env)"""
-    eval_sampled: bool = False
-    """also evaluate with sampled actions, as JaxGCRL's paper-era evaluator did (from the same
-    starts and goals), reported as sampled_success_rate etc. beside the tanh(mean) figures"""
+    """evaluation episodes per evaluation (one per env); each start and goal is played twice,
+    with sampled actions (sampled_*, the headline: the paper's evaluator) and with the
+    deterministic tanh(mean) (deterministic_*)"""
 
     # Algorithm
     algo: Literal["hcrl", "crl", "sac", "sac_her", "td3", "td3_her"] = "hcrl"
     """hcrl (two stages, Eqs. 8-9), crl (one stage, Eqs. 6-7), or the TD baselines sac, td3 on the
     sparse reward, with (_her) or without hindsight relabelling"""
     energy: Literal["norm", "l2", "dot", "cos", "auto"] = "auto"
-    """energy f(x, y); auto = the paper's per-family choice (App. D.1: ant norm, pusher l2, arm dot)"""
+    """energy f(x, y): norm -||x-y||_2 (the paper's "L1" is JaxGCRL's L2 distance), l2 -||x-y||^2,
+    dot, cos; auto = the paper's per-family choice (App. D.1: ant norm, pusher l2, arm dot), for
+    crl as for hcrl"""
     contrastive_loss: Literal["infonce", "infonce_bwd", "infonce_sym", "sigmoid"] = "infonce"
     """contrastive loss over the logits matrix (Eq. 8/9 use infonce)"""
     ablation: Literal["none", "state_goal", "stop_grad"] = "none"
@@ -226,8 +232,6 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         errors.append(f"--logsumexp-penalty {args.logsumexp_penalty} must be >= 0")
     if args.algo == "crl" and args.ablation != "none":
         errors.append(f"--ablation {args.ablation} is an HCRL ablation; --algo crl has one stage")
-    if args.eval_sampled and args.algo.startswith("td3"):
-        errors.append(f"--eval-sampled samples a tanh-Gaussian policy; --algo {args.algo}'s is deterministic")
     if args.algo == "crl" and args.goal_sampling != "future":
         errors.append("--goal-sampling fixed is defined for HCRL's stage 2; --algo crl uses future")
     if args.goal_sampling == "fixed" and args.ablation == "state_goal":
@@ -248,6 +252,10 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         errors.append(f"--load-model {args.load_model!r}: no such file")
     if errors:
         raise ValueError("invalid arguments:\n  " + "\n  ".join(errors))
+    # "auto" resolved once, here: the physics the env was built with, the family's energy
+    args = dataclasses.replace(args, backend=env.backend)
+    if args.energy == "auto" and args.algo not in BASELINES:
+        args = dataclasses.replace(args, energy=env.energy)
     return args
 
 
@@ -863,15 +871,20 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
               for k in ("obs", "action") + (("next_obs", "terminated") if args.algo in BASELINES else ())}
     specs = TrainState(whole, whole, Buffer({**replay, "ep": whole}, whole, whole), split, whole)
 
+    def behaviour(actor_params, obs, key):
+        """The acting policy: a ~ pi(.|s, g). It collects the data, and the sampled evaluation
+        plays it (BASELINE td3: a deterministic policy plus clipped Gaussian noise)."""
+        mean, log_std = nets.actor.apply(actor_params, obs)
+        if args.algo.startswith("td3"):
+            return td3_explore(mean, key, args.exploration_noise, args.noise_clip, dev)
+        return sample_action(mean, log_std, key, dev)[0]
+
     # COLLECT
     def collect(ts: TrainState, _=None):
         def one_step(carry, _):
             env_state, key = carry
             key, k_act, k_reset = jax.random.split(key, 3)
-            mean, log_std = nets.actor.apply(ts.params["actor"], env_state.inner.obs)
-            action, _ = sample_action(mean, log_std, k_act, dev)
-            if args.algo.startswith("td3"):  # BASELINE sac/td3: deterministic policy + Gaussian noise
-                action = td3_explore(mean, k_act, args.exploration_noise, args.noise_clip, dev)
+            action = behaviour(ts.params["actor"], env_state.inner.obs, k_act)
             env_state, tr = env_step(env, args.episode_length, env_state, action, k_reset, dev, args.num_seeds > 1)
             return (env_state, key), tr
 
@@ -1016,8 +1029,10 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
 
         def one_step(carry, k):
             inner, active, reached, near, length, final_dist = carry
-            mean, log_std = nets.actor.apply(actor_params, inner.obs)
-            action = jnp.tanh(mean) if k is None else sample_action(mean, log_std, k, dev)[0]
+            if k is None:
+                action = jnp.tanh(nets.actor.apply(actor_params, inner.obs)[0])
+            else:
+                action = behaviour(actor_params, inner.obs, k)
             nxt = jax.vmap(env.step)(inner, action)
             success = nxt.metrics["success"] * active
             length = length + active
@@ -1032,13 +1047,12 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
                 "final_dist": final_dist.mean(), "episode_length": length.mean()}
 
     def evaluate(actor_params, key):
-        """Deterministic tanh(mean) actions, one episode per eval env (with --eval-sampled, the
-        same starts and goals again with sampled actions: a paired comparison)."""
+        """One episode per eval env, each start and goal played twice (a paired comparison):
+        with sampled actions, as the paper's curves were measured (JaxGCRL's evaluator of the
+        time), and with the deterministic tanh(mean), the policy one would deploy."""
         inner = jax.vmap(env.reset)(dev.split(key, num_eval_envs))
-        res = rollout(actor_params, inner, None)
-        if args.eval_sampled:
-            sampled = rollout(actor_params, inner, jax.random.fold_in(key, 1))
-            res.update({f"sampled_{m}": v for m, v in sampled.items()})
+        res = {f"sampled_{m}": v for m, v in rollout(actor_params, inner, jax.random.fold_in(key, 1)).items()}
+        res.update({f"deterministic_{m}": v for m, v in rollout(actor_params, inner, None).items()})
         return dev.mean(res)
 
     return Train(init, prefill, update_fn, update_loop, train_epoch, evaluate, nets, updates_per_step, specs)
@@ -1117,8 +1131,22 @@ def save_params(path: str, params) -> None:
 
 
 def load_params(path: str, template):
+    """Parameters saved by --save-model, checked against the networks of this run's flags."""
     with open(path, "rb") as f:
-        return flax.serialization.from_bytes(template, f.read())
+        raw = f.read()
+    expected = "the model.msgpack or model_seed{N}.msgpack that --save-model writes"
+    try:
+        tree = flax.serialization.msgpack_restore(raw)
+    except Exception as e:
+        raise ValueError(f"--load-model {path!r} is not a saved model ({type(e).__name__}); expected {expected}") from e
+    want = flax.serialization.to_state_dict(template)
+    flat = lambda t: {jax.tree_util.keystr(p): np.shape(x) for p, x in jax.tree_util.tree_leaves_with_path(t)}  # noqa: E731
+    got, need = (flat(t) if isinstance(t, dict) else {} for t in (tree, want))
+    if got != need:
+        diff = sorted(set(got.items()) ^ set(need.items()))[:3]
+        raise ValueError(f"--load-model {path!r} does not hold parameters of these flags' networks "
+                         f"(--algo, dims); expected {expected} of a matching run; first differences: {diff}")
+    return flax.serialization.from_state_dict(template, tree)
 
 
 def versions() -> Dict[str, Any]:
@@ -1144,6 +1172,19 @@ def git_state(folder: str) -> Dict[str, Any]:
     if commit is None or len(commit) != 40 or status is None:
         return {"git_commit": "unknown", "git_dirty": "unknown"}
     return {"git_commit": commit, "git_dirty": bool(status)}
+
+
+# The headline figure: success with sampled actions, the evaluator behind the paper's curves and
+# JaxGCRL's published numbers, so ours can be set beside them. The deterministic figure is
+# logged beside it from the same starts and goals (README, "Evaluation").
+HEADLINE = "sampled_success_rate"
+
+
+def fmt_success(res: Dict[str, np.ndarray]) -> str:
+    """Both evaluations' success rates, mean (± std over seeds when there are several)."""
+    def one(v):
+        return f"{v.mean():.3f}" + (f"±{v.std():.3f}" if v.size > 1 else "")
+    return f"success sampled {one(res[HEADLINE])} / deterministic {one(res['deterministic_success_rate'])}"
 
 
 def fmt_time(seconds: float) -> str:
@@ -1194,17 +1235,18 @@ class Logger:
 def main(args: Args) -> Dict[str, Any]:
     env = envs_lib.make_env(args.env, backend=args.backend)
     args = validate(args, env)
-    if args.energy == "auto" and args.algo not in BASELINES:
-        args = dataclasses.replace(args, energy=env.energy)
     plan = run_plan(args)
+    train = make_train(args, env)
+    loaded = None
+    if args.load_model:  # checked before the run folder exists: a bad file leaves nothing behind
+        loaded = load_params(args.load_model, jax.eval_shape(train.init, jax.random.PRNGKey(0)).params)
     run_name = f"{args.env}__{args.exp_name}__{args.algo}__{args.seed}__{int(time.time())}"
     run_dir = os.path.join(args.logdir, run_name)
     os.makedirs(run_dir, exist_ok=True)
     print(f"run {run_name}: {plan['total_env_steps']:,} env steps "
           f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
-          f"{args.num_seeds} seed(s), energy {args.energy}, {args.num_devices} x {jax.devices()[0].device_kind}", flush=True)
+          f"{args.num_seeds} seed(s), {args.backend} physics, energy {args.energy}, {args.num_devices} x {jax.devices()[0].device_kind}", flush=True)
 
-    train = make_train(args, env)
     seeds = np.arange(args.seed, args.seed + args.num_seeds)
     # Seeding: one key per seed, split by name so no stream is reused.
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
@@ -1212,12 +1254,11 @@ def main(args: Args) -> Dict[str, Any]:
     vinit, vprefill, vepoch, veval = jitted(train, args, plan)
 
     ts = vinit(k_train)
-    if args.load_model:
-        params = load_params(args.load_model, jax.tree.map(lambda x: x[0], ts.params))
-        ts = ts._replace(params=jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_seeds,) + x.shape), params))
+    if loaded is not None:
+        ts = ts._replace(params=jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_seeds,) + x.shape), loaded))
 
     logger = Logger(args, run_dir)
-    summary: Dict[str, Any] = {"config": vars(args), "plan": plan, "versions": versions(),
+    summary: Dict[str, Any] = {"config": vars(args), "plan": plan, "versions": versions(), "headline": HEADLINE,
                                "updates_per_training_step": train.updates_per_step, "seeds": seeds.tolist(),
                                "status": "running", "evals": []}
     summary_path = os.path.join(run_dir, "summary.json")
@@ -1256,7 +1297,7 @@ def main(args: Args) -> Dict[str, Any]:
             record(res, {}, {})
             summary.update(status="eval_only", final={m: {"per_seed": v.tolist(), "mean": float(v.mean()),
                                                           "std": float(v.std())} for m, v in res.items()})
-            print(f"eval of {args.load_model}: success {res['success_rate'].mean():.3f}", flush=True)
+            print(f"eval of {args.load_model}: {fmt_success(res)}", flush=True)
             return summary
 
         t0 = time.time()
@@ -1291,11 +1332,10 @@ def main(args: Args) -> Dict[str, Any]:
             eta = (args.num_evals - epoch - 1) * (elapsed - compile_s - prefill_s) / (epoch + 1)
             train_means = {m: np.asarray(v).mean(axis=-1) for m, v in metrics.items()}  # (seeds,)
             record(res, {"charts/SPS": sps, "charts/env_steps": env_steps}, train_means)
-            sr = res["success_rate"]
             print(f"[{args.env} {args.algo}] step {env_steps:,}/{plan['total_env_steps']:,} | "
-                  f"{sps:,.0f} sps | success {sr.mean():.3f}" + (f"±{sr.std():.3f}" if args.num_seeds > 1 else "")
-                  + f" | near {res['time_near_goal'].mean():.1f} | dist {res['final_dist'].mean():.2f} | "
-                  f"elapsed {fmt_time(elapsed)} | ETA {fmt_time(eta)}", flush=True)
+                  f"{sps:,.0f} sps | {fmt_success(res)} | near {res['sampled_time_near_goal'].mean():.1f} | "
+                  f"dist {res['sampled_final_dist'].mean():.2f} | elapsed {fmt_time(elapsed)} | ETA {fmt_time(eta)}",
+                  flush=True)
             if args.save_model:
                 save_params(os.path.join(run_dir, "model.msgpack"), jax.tree.map(lambda x: x[0], ts.params))
             if args.capture_video:  # the first seed's policy
@@ -1318,7 +1358,7 @@ def main(args: Args) -> Dict[str, Any]:
                             jax.tree.map(lambda x: x[i], ts.params))
         print(f"done: {env_steps:,} env steps per seed in {fmt_time(total_s)} (compile {compile_s:.1f}s), "
               f"steady {summary['steady_sps'] or float('nan'):,.0f} sps, "
-              f"success {res['success_rate'].mean():.3f}±{res['success_rate'].std():.3f}; {run_dir}", flush=True)
+              f"{fmt_success(res)}; {run_dir}", flush=True)
         return summary
     finally:
         summary["run_dir"] = run_dir

@@ -47,7 +47,7 @@ def run(name):
         if summaries:
             s = json.load(open(summaries[0]))
             row.update(status=s["status"], env_steps=s.get("env_steps"),
-                       success=s.get("final", {}).get("success_rate", {}).get("mean"))
+                       success=s.get("final", {}).get("sampled_success_rate", {}).get("mean"))
         if proc.returncode:
             row["stderr_tail"] = proc.stderr[-2000:]
     print(json.dumps({k: v for k, v in row.items() if k != "cmd"}), flush=True)

@@ -50,7 +50,7 @@ def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_lengt
     # reset and step return the same State structure and dtypes, so one executable serves both
     # (a compiled object refuses other types instead of silently compiling again)
     roll = jax.jit(rollout).lower(es, jax.random.PRNGKey(1)).compile()
-    info = {"env": env_name, "backend": backend, "num_envs": num_envs, "unroll_length": unroll_length,
+    info = {"env": env_name, "backend": env.backend, "num_envs": num_envs, "unroll_length": unroll_length,
             "compile_s": time.time() - t0}
     return info, roll, es
 
@@ -240,7 +240,7 @@ def train(env_name, algo, num_envs, total_env_steps, num_evals, num_seeds, extra
     return {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds,
             "env_steps": s["env_steps"], "steady_sps": s["steady_sps"], "compile_s": s["compile_s"],
             "prefill_s": s["prefill_s"], "wall_s": s["wall_s"], "end_to_end_sps": s["end_to_end_sps"],
-            "final_success": s["final"]["success_rate"], "peak_mem_gb": peak_memory_gb(),
+            "final_success": s["final"][hcrl.HEADLINE], "peak_mem_gb": peak_memory_gb(),
             "evals": s["evals"], "config": {k: s["config"][k] for k in ("energy", "batch_size", "unroll_length",
                                                                          "episode_length", "max_replay_size")}}
 
@@ -257,7 +257,7 @@ def parse_kv(kv):
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--env", default="ant", help="a task, a comma-separated list, or 'all'")
-    p.add_argument("--backend", default="mjx")
+    p.add_argument("--backend", default="auto")
     p.add_argument("--num-envs", type=int, nargs="+", default=[256])
     p.add_argument("--algos", nargs="+", default=["hcrl"])
     p.add_argument("--train-steps", type=int, default=0, help="0: env-only ceiling")
