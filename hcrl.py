@@ -234,6 +234,10 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         errors.append(f"--ablation {args.ablation} is an HCRL ablation; --algo crl has one stage")
     if args.algo == "crl" and args.goal_sampling != "future":
         errors.append("--goal-sampling fixed is defined for HCRL's stage 2; --algo crl uses future")
+    if args.goal_sampling == "fixed" and args.contrastive_loss == "infonce_bwd":
+        errors.append("--contrastive-loss infonce_bwd normalises over goals for each (s, a): the earlier (s, a) "
+                      "that --goal-sampling fixed adds as negatives would never reach it; use infonce (each "
+                      "goal's softmax over its (s, a) candidates), infonce_sym or sigmoid")
     if args.goal_sampling == "fixed" and args.ablation == "state_goal":
         errors.append("--goal-sampling fixed pairs goals with later (s, a); --ablation state_goal has no action")
     if args.num_devices > len(jax.devices()):
@@ -451,14 +455,15 @@ def energy(kind: str, x, y):
 
 
 def contrastive_loss(kind: str, logits):
-    """Mean contrastive loss of an (N, B) logits matrix, N >= B: row i < B is positive with
-    column i; rows >= B are extra negatives (used by --goal-sampling fixed)."""
-    b = logits.shape[1]
-    diag = jnp.diagonal(logits[:b])
-    if kind == "infonce":  # -(1/B) sum_i [L_ii - lse_j L_ij]   (Eq. 8/9)
-        return -jnp.mean(diag - jax.nn.logsumexp(logits[:b], axis=1))
-    if kind == "infonce_bwd":  # softmax over (s, a) for each goal
-        return -jnp.mean(diag - jax.nn.logsumexp(logits, axis=0))
+    """Mean contrastive loss of a (B, M) logits matrix, M >= B: row i is an anchor whose positive
+    is column i; every other column is a negative, and columns >= B are negatives only (the
+    earlier (s, a) of --goal-sampling fixed)."""
+    b = logits.shape[0]
+    diag = jnp.diagonal(logits)
+    if kind == "infonce":  # -(1/B) sum_i [L_ii - lse_j L_ij]: softmax over each row   (Eq. 8/9)
+        return -jnp.mean(diag - jax.nn.logsumexp(logits, axis=1))
+    if kind == "infonce_bwd":  # -(1/B) sum_j [L_jj - lse_i L_ij]: softmax over each positive's column
+        return -jnp.mean(diag - jax.nn.logsumexp(logits[:, :b], axis=0))
     if kind == "infonce_sym":  # the sum of both, as JaxGCRL
         return contrastive_loss("infonce", logits) + contrastive_loss("infonce_bwd", logits)
     if kind == "sigmoid":  # BCE of sigmoid(L) against the identity (the paper's pseudo-code)
@@ -472,15 +477,16 @@ def logsumexp_penalty(logits):
     return jnp.mean(jax.nn.logsumexp(logits, axis=1) ** 2)
 
 
-def critic_objective(args: Args, logits):
-    return contrastive_loss(args.contrastive_loss, logits) + args.logsumexp_penalty * logsumexp_penalty(logits)
+def critic_objective(loss_kind: str, penalty: float, logits):
+    """A stage's whole objective: its contrastive loss plus c times the logsumexp penalty."""
+    return contrastive_loss(loss_kind, logits) + penalty * logsumexp_penalty(logits)
 
 
 def contrastive_metrics(logits):
-    b = logits.shape[1]
-    diag = jnp.diagonal(logits[:b])
+    b = logits.shape[0]
+    diag = jnp.diagonal(logits)
     return {
-        "categorical_accuracy": jnp.mean(jnp.argmax(logits[:b], axis=1) == jnp.arange(b)),
+        "categorical_accuracy": jnp.mean(jnp.argmax(logits, axis=1) == jnp.arange(b)),
         "logits_pos": jnp.mean(diag),
         "logits_neg": (jnp.sum(logits) - jnp.sum(diag)) / (logits.size - b),
     }
@@ -614,7 +620,7 @@ def stage1_loss(critic, nets: Nets, args: Args, b: Batch):
     x = nets.psi1.apply(critic["psi1"], sa(b.s, b.a))
     y = nets.psi2.apply(critic["psi2"], b.s_future)
     logits = energy(args.energy, negatives(x, args), negatives(y, args))
-    return critic_objective(args, logits), contrastive_metrics(logits)
+    return critic_objective(args.contrastive_loss, args.logsumexp_penalty, logits), contrastive_metrics(logits)
 
 
 def stage2_loss(critic, nets: Nets, args: Args, b: Batch):
@@ -623,7 +629,8 @@ def stage2_loss(critic, nets: Nets, args: Args, b: Batch):
     if args.goal_sampling == "fixed":
         # Sec. 4.2, last paragraph (our reading): the commanded goal is positive for a LATER
         # (s, a) of its trajectory; the EARLIER (s, a) of the same trajectory and the other
-        # trajectories' (s, a) are negatives. Rows [later; earlier] x columns goals.
+        # trajectories' (s, a) are negatives. So each goal is the anchor and the softmax runs
+        # over its (s, a) candidates: logits are goals x [later; earlier].
         z = nets.psi1.apply(critic["psi1"], jnp.concatenate([sa(b.s_future, b.a_future), sa(b.s, b.a)]))
         goals = b.g_cmd
     elif args.ablation == "state_goal":  # aba-1: current state, no action
@@ -637,7 +644,9 @@ def stage2_loss(critic, nets: Nets, args: Args, b: Batch):
     x = nets.phi1.apply(critic["phi1"], z)
     y = nets.phi2.apply(critic["phi2"], goals)
     logits = energy(args.energy, negatives(x, args, len(x) // len(y)), negatives(y, args))
-    return critic_objective(args, logits), contrastive_metrics(logits)
+    if args.goal_sampling == "fixed":
+        logits = logits.T  # rows: goals (the anchors); columns: their (s, a) candidates
+    return critic_objective(args.contrastive_loss, args.logsumexp_penalty, logits), contrastive_metrics(logits)
 
 
 def crl_loss(critic, nets: Nets, args: Args, b: Batch):
@@ -645,7 +654,7 @@ def crl_loss(critic, nets: Nets, args: Args, b: Batch):
     x = nets.psi1.apply(critic["psi1"], sa(b.s, b.a))
     y = nets.phi2.apply(critic["phi2"], b.g)
     logits = energy(args.energy, negatives(x, args), negatives(y, args))
-    return critic_objective(args, logits), contrastive_metrics(logits)
+    return critic_objective(args.contrastive_loss, args.logsumexp_penalty, logits), contrastive_metrics(logits)
 
 
 def critic_reach(args: Args, stage: str) -> Tuple[str, ...]:
