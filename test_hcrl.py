@@ -24,6 +24,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import optax  # noqa: E402
 import pytest  # noqa: E402
 import tyro  # noqa: E402
 from hypothesis import given, settings  # noqa: E402
@@ -51,13 +52,17 @@ def parse(argv):
 # ---------------------------------------------------------------------------------------
 # Energies and contrastive losses
 # ---------------------------------------------------------------------------------------
+def np_lse(v):
+    return np.log(np.sum(np.exp(v - v.max()))) + v.max()
+
+
 def naive_loss(kind, L):
-    """Row-by-row / column-by-column reference in float64. Rows >= B are extra negatives."""
+    """Row-by-row / column-by-column reference in float64 for a (B, M) matrix: row i is an
+    anchor, column i its positive, columns >= B extra negatives."""
     L = np.asarray(L, np.float64)
-    n, b = L.shape
-    lse = lambda v: np.log(np.sum(np.exp(v - v.max()))) + v.max()  # noqa: E731
-    fwd = -np.mean([L[i, i] - lse(L[i, :]) for i in range(b)])
-    bwd = -np.mean([L[j, j] - lse(L[:, j]) for j in range(b)])
+    b, m = L.shape
+    fwd = -np.mean([L[i, i] - np_lse(L[i, :]) for i in range(b)])
+    bwd = -np.mean([L[j, j] - np_lse(L[:, j]) for j in range(b)])
     if kind == "infonce":
         return fwd
     if kind == "infonce_bwd":
@@ -66,16 +71,32 @@ def naive_loss(kind, L):
         return fwd + bwd
     sig = 1 / (1 + np.exp(-L))
     total = 0.0
-    for i in range(n):
-        for j in range(b):
+    for i in range(b):
+        for j in range(m):
             y = 1.0 if i == j else 0.0
             total += -(y * np.log(sig[i, j]) + (1 - y) * np.log(1 - sig[i, j]))
-    return total / (n * b)
+    return total / (b * m)
+
+
+def naive_penalty(L):
+    return np.mean([np_lse(row) ** 2 for row in np.asarray(L, np.float64)])
+
+
+def naive_energy(kind, x, y):
+    """f(x_i, y_j) pair by pair in float64, from the definitions (SPEC.md)."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    out = np.empty((len(x), len(y)))
+    for i, xi in enumerate(x):
+        for j, yj in enumerate(y):
+            d = xi - yj
+            out[i, j] = {"norm": lambda: -math.sqrt(d @ d + 1e-6), "l2": lambda: -(d @ d), "dot": lambda: xi @ yj,
+                         "cos": lambda: xi @ yj / (np.linalg.norm(xi) * np.linalg.norm(yj) + 1e-6)}[kind]()
+    return out
 
 
 # few distinct shapes: every new shape recompiles the eager ops, values vary freely
 logit_mats = st.tuples(st.sampled_from([2, 7]), st.sampled_from([0, 3]), st.integers(0, 2**31 - 1)).map(
-    lambda t: np.random.default_rng(t[2]).normal(0, 3, (t[0] + t[1], t[0])).astype(np.float32))
+    lambda t: np.random.default_rng(t[2]).normal(0, 3, (t[0], t[0] + t[1])).astype(np.float32))
 
 
 @pytest.mark.parametrize("kind", LOSSES)
@@ -102,10 +123,14 @@ def test_infonce_near_zero_when_strongly_diagonal(b):
     assert float(hcrl.contrastive_loss("infonce", -L)) > math.log(b)
 
 
-def test_logsumexp_penalty_is_mean_squared_row_lse():
-    L = np.random.default_rng(0).normal(size=(7, 7))
-    ref = np.mean([np.log(np.exp(row).sum()) ** 2 for row in L])
-    np.testing.assert_allclose(hcrl.logsumexp_penalty(jnp.asarray(L)), ref, rtol=1e-5)
+@fast
+@given(L=logit_mats, c=st.floats(0.0, 2.0))
+def test_critic_objective_is_the_loss_plus_c_times_the_penalty(L, c):
+    """mean_i (lse_j L_ij)^2, added with its coefficient to every contrastive loss."""
+    np.testing.assert_allclose(hcrl.logsumexp_penalty(jnp.asarray(L)), naive_penalty(L), rtol=1e-5)
+    for kind in LOSSES:
+        np.testing.assert_allclose(hcrl.critic_objective(kind, c, jnp.asarray(L)),
+                                   naive_loss(kind, L) + c * naive_penalty(L), rtol=1e-4, atol=1e-4)
 
 
 vec_pairs = st.tuples(st.sampled_from([1, 6]), st.sampled_from([1, 5]), st.sampled_from([1, 16]),
@@ -115,17 +140,18 @@ vec_pairs = st.tuples(st.sampled_from([1, 6]), st.sampled_from([1, 5]), st.sampl
 
 @fast
 @given(xy=vec_pairs)
-def test_energy_identities(xy):
+def test_energy_matches_its_definition_pair_by_pair(xy):
+    """L_ij = f(x_i, y_j) against the float64 definitions, values and signs: norm = -||x-y||_2
+    (the paper's "L1" is JaxGCRL's L2 distance), l2 = -||x-y||^2, dot, cos with per-vector norms."""
     x, y = xy
-    logits = {k: np.asarray(hcrl.energy(k, x, y)) for k in ENERGIES}
     for k in ENERGIES:
-        assert logits[k].shape == (len(x), len(y))
-    assert np.all(logits["norm"] <= 0)
-    np.testing.assert_allclose(logits["l2"], -(logits["norm"] ** 2 - 1e-6), rtol=1e-4, atol=1e-4)
-    assert np.all(np.abs(logits["cos"]) <= 1 + 1e-5)
-    np.testing.assert_allclose(np.asarray(hcrl.energy("dot", y, x)), logits["dot"].T, rtol=1e-5, atol=1e-5)
-    ref = np.array([[x_i @ y_j / (np.linalg.norm(x_i) * np.linalg.norm(y_j) + 1e-6) for y_j in y] for x_i in x])
-    np.testing.assert_allclose(logits["cos"], ref, rtol=1e-4, atol=1e-5)
+        logits = np.asarray(hcrl.energy(k, x, y))
+        assert logits.shape == (len(x), len(y))
+        np.testing.assert_allclose(logits, naive_energy(k, x, y), rtol=1e-4, atol=1e-4, err_msg=k)
+        np.testing.assert_allclose(np.asarray(hcrl.pair_energy(k, x[:1], y[:1]))[0], logits[0, 0], rtol=1e-5, atol=1e-6)
+    assert np.all(np.asarray(hcrl.energy("norm", x, y)) < 0) and np.all(np.asarray(hcrl.energy("l2", x, y)) <= 0)
+    # the same vector scores higher for dot when it is longer, and is its own best match for cos
+    np.testing.assert_array_less(np.asarray(hcrl.pair_energy("dot", x, x)), np.asarray(hcrl.pair_energy("dot", x, 2 * x)) + 1e-6)
 
 
 @fast
@@ -141,8 +167,7 @@ def test_norm_energy_is_max_on_identical_inputs(xy):
 # ---------------------------------------------------------------------------------------
 def nets_and_batch(argv=()):
     env = envs.make_env("point_mass")
-    args = hcrl.validate(parse([*TINY, *argv]), env)
-    args = dataclasses.replace(args, energy="norm")
+    args = hcrl.validate(parse([*TINY, *argv]), env)  # energy auto: point_mass's norm
     train = hcrl.make_train(args, env)
     ts = train.init(jax.random.PRNGKey(0))
     k = jax.random.split(jax.random.PRNGKey(1), 6)
@@ -150,6 +175,97 @@ def nets_and_batch(argv=()):
                    s_future=jax.random.normal(k[2], (12, 4)), a_future=jax.random.uniform(k[3], (12, 2), minval=-1),
                    g=jax.random.normal(k[4], (12, 2)), g_cmd=jax.random.normal(k[5], (12, 2)))
     return args, train, ts, b
+
+
+def np_mlp(p, x):
+    """Numpy forward of hcrl.MLP (no LayerNorm): Dense, swish, ..., Dense."""
+    p = p["params"] if "params" in p else p
+    layers = [p[f"Dense_{i}"] for i in range(len(p))]
+    for layer in layers[:-1]:
+        x = x @ np.asarray(layer["kernel"]) + np.asarray(layer["bias"])
+        x = x / (1 + np.exp(-x))
+    return x @ np.asarray(layers[-1]["kernel"]) + np.asarray(layers[-1]["bias"])
+
+
+def np_actor(p, obs):
+    mean, raw = np.split(np_mlp(p["params"]["MLP_0"], obs), 2, axis=-1)
+    return mean, hcrl.LOG_STD_MIN + 0.5 * (hcrl.LOG_STD_MAX - hcrl.LOG_STD_MIN) * (np.tanh(raw) + 1)
+
+
+def np_params(tree):
+    return jax.tree.map(lambda x: np.asarray(x, np.float64), tree)
+
+
+def reference_logits(variant, critic, b):
+    """The logits matrix of each stage, from its equation, in float64 numpy (SPEC.md):
+    stage1 f(psi1(s, a), psi2(s')); stage2 f(phi1(psi1(s, a)), phi2(g)), aba-1 with psi2(s)
+    in place of psi1(s, a); fixed: the commanded goals against [later; earlier] (s, a), one row
+    per goal; crl f(psi(s, a), phi(g))."""
+    c, b = np_params(critic), np_params(b)
+    sa = lambda s, a: np.concatenate([s, a], -1)  # noqa: E731
+    x = {"stage1": lambda: np_mlp(c["psi1"], sa(b.s, b.a)),
+         "crl": lambda: np_mlp(c["psi1"], sa(b.s, b.a)),
+         "stage2": lambda: np_mlp(c["phi1"], np_mlp(c["psi1"], sa(b.s, b.a))),
+         "state_goal": lambda: np_mlp(c["phi1"], np_mlp(c["psi2"], b.s)),
+         "fixed": lambda: np_mlp(c["phi1"], np_mlp(c["psi1"], np.concatenate([sa(b.s_future, b.a_future), sa(b.s, b.a)])))}
+    y = {"stage1": lambda: np_mlp(c["psi2"], b.s_future), "fixed": lambda: np_mlp(c["phi2"], b.g_cmd)}
+    y = y.get(variant, lambda: np_mlp(c["phi2"], b.g))()
+    return x[variant](), y
+
+
+# (variant, loss function, flags): every critic objective of hcrl.py
+STAGES = [("stage1", hcrl.stage1_loss, []), ("stage2", hcrl.stage2_loss, []),
+          ("stage2", hcrl.stage2_loss, ["--ablation", "stop_grad"]),
+          ("state_goal", hcrl.stage2_loss, ["--ablation", "state_goal"]),
+          ("fixed", hcrl.stage2_loss, ["--goal-sampling", "fixed"]), ("crl", hcrl.crl_loss, ["--algo", "crl"])]
+
+
+@pytest.mark.parametrize("variant,loss_fn,flags", STAGES, ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+@pytest.mark.parametrize("loss", LOSSES)
+def test_each_stage_objective_is_its_equation(variant, loss_fn, flags, loss):
+    """Eq. (8), Eq. (9) (and its ablations, the fixed-goal variant) and CRL's Eqs. (6-7), with
+    every energy: the loss and its logsumexp penalty (coefficient 0.37) over the logits of the
+    right encoders, inputs and goals, against the float64 reference."""
+    if variant == "fixed" and loss == "infonce_bwd":
+        pytest.skip("refused by validate (test_bad_input_names_the_flag)")
+    for energy in ENERGIES:
+        args, train, ts, b = nets_and_batch([*flags, "--contrastive-loss", loss, "--energy", energy,
+                                             "--logsumexp-penalty", "0.37"])
+        got, _ = loss_fn(ts.params["critic"], train.nets, args, b)
+        x, y = reference_logits(variant, ts.params["critic"], b)
+        L = naive_energy(energy, x, y)
+        L = L.T if variant == "fixed" else L
+        np.testing.assert_allclose(float(got), naive_loss(loss, L) + 0.37 * naive_penalty(L), rtol=2e-4, atol=2e-4,
+                                   err_msg=f"{variant} {loss} {energy}")
+
+
+def test_fixed_goal_sampling_makes_the_earlier_rows_real_negatives():
+    """Sec. 4.2, fixed goals: the earlier (s, a) of each trajectory enter every allowed loss, and
+    with one commanded goal for the whole batch stage 2 still trains psi1 and phi1 (a softmax
+    over goals would see B equal columns and give no gradient at all)."""
+    for loss in ("infonce", "infonce_sym", "sigmoid"):
+        args, train, ts, b = nets_and_batch(["--goal-sampling", "fixed", "--contrastive-loss", loss])
+        critic, f = ts.params["critic"], lambda c, b: hcrl.stage2_loss(c, train.nets, args, b)[0]  # noqa: E731
+        other = b._replace(s=b.s[::-1] + 1.0, a=-b.a)  # only the earlier (s, a) change
+        assert abs(float(f(critic, b)) - float(f(critic, other))) > 1e-5, loss  # float32 noise: ~1e-7
+        same_goal = b._replace(g_cmd=jnp.broadcast_to(b.g_cmd[:1], b.g_cmd.shape))
+        g = grad_norms(hcrl.stage2_loss, critic, train.nets, args, same_goal)
+        assert g["psi1"] > 1e-3 and g["phi1"] > 1e-2, (loss, g)
+
+
+def test_stop_grad_cuts_exactly_psi1s_stage2_gradient():
+    """aba-2: the same stage-2 loss and the same gradients into phi1 and phi2 as HCRL; none into psi1."""
+    out = {}
+    for ablation in ("none", "stop_grad"):
+        args, train, ts, b = nets_and_batch(["--ablation", ablation])
+        out[ablation] = jax.value_and_grad(lambda c: hcrl.stage2_loss(c, train.nets, args, b)[0])(ts.params["critic"])
+    (v0, g0), (v1, g1) = out["none"], out["stop_grad"]
+    assert float(v0) == float(v1)
+    for name in ("phi1", "phi2"):
+        for a, b in zip(jax.tree.leaves(g0[name]), jax.tree.leaves(g1[name])):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-8)
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g1["psi1"]))
+    assert any(float(jnp.abs(x).max()) > 0.0 for x in jax.tree.leaves(g0["psi1"]))
 
 
 def grad_norms(loss_fn, critic, nets, args, b):
@@ -203,6 +319,89 @@ def test_actor_loss_has_no_critic_gradient_and_moves_the_actor():
     g_actor, g_critic = jax.grad(f, argnums=(0, 1))(p["actor"], p["critic"])
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g_critic))
     assert sum(float(jnp.abs(x).sum()) for x in jax.tree.leaves(g_actor)) > 0
+
+
+def np_policy_sample(actor, obs, key):
+    """a = tanh(mean + std eps) with hcrl's eps draw, and log pi(a) with the tanh correction."""
+    mean, log_std = np_actor(np_params(actor), np.asarray(obs, np.float64))
+    eps = np.asarray(jax.random.normal(key, mean.shape), np.float64)
+    a = np.tanh(mean + np.exp(log_std) * eps)
+    return a, (-0.5 * eps**2 - log_std - 0.5 * np.log(2 * np.pi) - np.log(1 - a**2 + 1e-6)).sum(-1)
+
+
+def np_score(algo, energy, critic, s, a, g):
+    """f(phi1(psi1(s, a)), phi2(g)) per pair (crl: f(psi(s, a), phi(g))), float64."""
+    c = np_params(critic)
+    x = np_mlp(c["psi1"], np.concatenate([np.asarray(s, np.float64), a], -1))
+    x = np_mlp(c["phi1"], x) if algo == "hcrl" else x
+    y = np_mlp(c["phi2"], np.asarray(g, np.float64))
+    return np.array([naive_energy(energy, x[i:i + 1], y[i:i + 1])[0, 0] for i in range(len(x))])
+
+
+@pytest.mark.parametrize("algo", ["hcrl", "crl"])
+def test_actor_loss_is_eq13_and_climbs_the_score(algo):
+    """Eq. (13): mean_i [alpha log pi(a'_i|s_i, g_i) - f(phi1(psi1(s_i, a'_i)), phi2(g_i))] against
+    the float64 reference, every energy; and a small step down its gradient raises the score."""
+    for energy in ENERGIES:
+        args, train, ts, b = nets_and_batch(["--algo", algo, "--energy", energy])
+        actor, critic, key = ts.params["actor"], ts.params["critic"], jax.random.PRNGKey(3)
+        loss, log_prob = hcrl.actor_loss(actor, critic, jnp.asarray(0.3), train.nets, args, b.s, b.g, key)
+        obs = jnp.concatenate([b.s, b.g], -1)
+        a, ref_log_prob = np_policy_sample(actor, obs, key)
+        ref = np.mean(np.exp(0.3) * ref_log_prob - np_score(algo, energy, critic, b.s, a, b.g))
+        np.testing.assert_allclose(float(loss), ref, rtol=1e-4, atol=1e-4, err_msg=energy)
+        np.testing.assert_allclose(np.asarray(log_prob), ref_log_prob, rtol=1e-4, atol=1e-4)
+        # alpha ~ 0: a step of length 1e-3 along -grad moves the same noise's actions up the score
+        grad = jax.grad(lambda p: hcrl.actor_loss(p, critic, jnp.asarray(-30.0), train.nets, args, b.s, b.g, key)[0])(actor)
+        norm = math.sqrt(sum(float(jnp.sum(x ** 2)) for x in jax.tree.leaves(grad)))
+        stepped = jax.tree.map(lambda p, d: p - 1e-3 * d / norm, actor, grad)
+        before, after = (np_score(algo, energy, critic, b.s, np_policy_sample(p, obs, key)[0], b.g).mean()
+                         for p in (actor, stepped))
+        assert after > before, (energy, before, after)
+
+
+def reference_update(args, nets, params, opt, b, key, stale=None):
+    """Algorithm 1 on one minibatch, from the pure losses and optax.adam: stage 1, then stage 2 on
+    the critic that stage 1 left, then the actor (and alpha) on the critic after both stages.
+    stale = "stage2" or "actor": that step reads the critic from before the update instead."""
+    adam = {"critic": optax.adam(args.critic_lr), "actor": optax.adam(args.actor_lr), "alpha": optax.adam(args.alpha_lr)}
+    losses = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
+    opt, critic = dict(opt), params["critic"]
+    for stage in hcrl.critic_steps(args):
+        names = hcrl.critic_reach(args, stage)
+        grad = jax.grad(lambda c: losses[stage](c, nets, args, b)[0])(params["critic"] if stale == stage else critic)
+        upd, opt[stage] = adam["critic"].update({n: grad[n] for n in names}, opt[stage])
+        critic = {**critic, **optax.apply_updates({n: critic[n] for n in names}, upd)}
+    goal = b.g_cmd if args.goal_sampling == "fixed" else b.g
+    (_, log_prob), grad = jax.value_and_grad(hcrl.actor_loss, has_aux=True)(
+        params["actor"], params["critic"] if stale == "actor" else critic, params["log_alpha"], nets, args, b.s, goal, key)
+    upd, opt["actor"] = adam["actor"].update(grad, opt["actor"])
+    grad = jax.grad(hcrl.alpha_loss)(params["log_alpha"], log_prob, -0.5 * b.a.shape[-1])
+    upd_alpha, opt["alpha"] = adam["alpha"].update(grad, opt["alpha"])
+    return {"critic": critic, "actor": optax.apply_updates(params["actor"], upd),
+            "log_alpha": optax.apply_updates(params["log_alpha"], upd_alpha)}
+
+
+@pytest.mark.parametrize("flags", [[], ["--goal-sampling", "fixed"], ["--algo", "crl"]])
+def test_update_follows_algorithm_1s_order(flags):
+    """One update = stage 1, stage 2 on the psi1 that stage 1 just moved, then the actor on the
+    updated critic with the goal of its mode (hindsight g; fixed: the commanded g_cmd), then
+    alpha. Learning rates of 0.05 and warm Adam moments make each wrong order visibly wrong."""
+    args, train, ts, b = nets_and_batch([*flags, "--no-flat-adam", "--critic-lr", "0.05", "--actor-lr", "0.05",
+                                         "--alpha-lr", "0.05"])
+    update = jax.jit(train.update)
+    carry = (ts.params, ts.opt)
+    for i in range(2):  # warm moments, on other minibatches
+        carry, _ = update(carry, (jax.tree.map(lambda x: x * (1.5 + i), b), jax.random.PRNGKey(10 + i)))
+    key = jax.random.PRNGKey(4)
+    (params, _), _ = update(carry, (b, key))
+    ref = reference_update(args, train.nets, *carry, b, key)
+    for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(ref)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+    for stale in ["actor"] + (["stage2"] if args.algo == "hcrl" else []):
+        wrong = reference_update(args, train.nets, *carry, b, key, stale=stale)
+        diff = max(float(jnp.abs(x - y).max()) for x, y in zip(jax.tree.leaves(ref), jax.tree.leaves(wrong)))
+        assert diff > 1e-3, stale  # the test can tell the orders apart
 
 
 def filled_buffer(train, ts, unrolls=3):
@@ -701,21 +900,6 @@ def test_point_mass_learns(tmp_path):
 # ---------------------------------------------------------------------------------------
 # BASELINE sac/td3: TD targets, HER relabelling, target networks, learning
 # ---------------------------------------------------------------------------------------
-
-
-def np_mlp(p, x):
-    """Numpy forward of hcrl.MLP (no LayerNorm): Dense, swish, ..., Dense."""
-    p = p["params"] if "params" in p else p
-    layers = [p[f"Dense_{i}"] for i in range(len(p))]
-    for layer in layers[:-1]:
-        x = x @ np.asarray(layer["kernel"]) + np.asarray(layer["bias"])
-        x = x / (1 + np.exp(-x))
-    return x @ np.asarray(layers[-1]["kernel"]) + np.asarray(layers[-1]["bias"])
-
-
-def np_actor(p, obs):
-    mean, raw = np.split(np_mlp(p["params"]["MLP_0"], obs), 2, axis=-1)
-    return mean, hcrl.LOG_STD_MIN + 0.5 * (hcrl.LOG_STD_MAX - hcrl.LOG_STD_MIN) * (np.tanh(raw) + 1)
 
 
 def np_min_q(critic, obs, a):
