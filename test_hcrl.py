@@ -360,6 +360,21 @@ def test_actor_loss_is_eq13_and_climbs_the_score(algo):
         assert after > before, (energy, before, after)
 
 
+@fast
+@given(log_alpha=st.floats(-3, 3), shift=st.floats(-4, 4))
+def test_alpha_loss_raises_alpha_when_entropy_is_below_target(log_alpha, shift):
+    """alpha_loss = alpha * mean(-log pi - target): its gradient in log_alpha is negative (alpha
+    rises under descent) exactly when the entropy estimate -log pi is below the target."""
+    log_prob = jnp.asarray(np.random.default_rng(0).normal(size=16), jnp.float32) + shift
+    target = -1.0
+    loss, grad = jax.value_and_grad(hcrl.alpha_loss)(jnp.asarray(log_alpha), log_prob, target)
+    gap = float(np.mean(-np.asarray(log_prob, np.float64) - target))
+    np.testing.assert_allclose(float(loss), math.exp(log_alpha) * gap, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(float(grad), math.exp(log_alpha) * gap, rtol=1e-4, atol=1e-5)
+    lp2 = jnp.asarray(np.random.default_rng(1).normal(size=16), jnp.float32)  # log pi is a constant here
+    assert float(jax.grad(hcrl.alpha_loss, argnums=1)(jnp.asarray(log_alpha), lp2, target).max()) == 0.0
+
+
 def reference_update(args, nets, params, opt, b, key, stale=None):
     """Algorithm 1 on one minibatch, from the pure losses and optax.adam: stage 1, then stage 2 on
     the critic that stage 1 left, then the actor (and alpha) on the critic after both stages.
@@ -530,6 +545,34 @@ def test_future_sampler_stays_in_episode_and_in_the_future(cap, extra, seed):
     np.testing.assert_array_equal(ep_buf[np.asarray(row), np.asarray(env_idx)], ep_buf[np.asarray(row_f), np.asarray(env_idx)])
 
 
+def test_sample_batch_wires_states_actions_and_goals():
+    """Batch fields from their definitions: s, a at t; s_future, a_future at t' > t of the same
+    episode; g = the achieved goal of s_{t'} (its state at goal_indices, here (2, 0): reordered
+    on purpose); g_cmd = the goal part of o_t. State (time, episode, 1000 + time), commanded goal
+    (-episode, -time - 0.5) and action (time, -time) say which row each field came from."""
+    rng = np.random.default_rng(0)
+    steps, num_envs = 80, 3
+    ep = np.zeros((steps, num_envs), np.int32)
+    for e in range(num_envs):
+        t, i = 0, 0
+        while t < steps:
+            n = int(rng.integers(2, 12))
+            ep[t:t + n, e], t, i = i, t + n, i + 1
+    time = np.broadcast_to(np.arange(steps, dtype=np.float32)[:, None], ep.shape)
+    rows = {"obs": np.stack([time, ep, 1000 + time, -ep, -time - 0.5], -1).astype(np.float32),
+            "action": np.stack([time, -time], -1), "ep": ep}
+    buf = hcrl.buffer_init(50, {k: jnp.asarray(v[0]) for k, v in rows.items()})
+    for start in range(0, steps, 9):
+        buf = hcrl.buffer_insert(buf, {k: jnp.asarray(v[start:start + 9]) for k, v in rows.items()})
+    b = jax.tree.map(np.asarray, hcrl.sample_batch(buf, jax.random.PRNGKey(0), 512, 0.9, 3, (2, 0)))
+    assert np.all(b.s_future[:, 0] > b.s[:, 0]) and np.all(b.s_future[:, 1] == b.s[:, 1])
+    assert b.s.shape == b.s_future.shape == (512, 3)
+    np.testing.assert_array_equal(b.a, np.stack([b.s[:, 0], -b.s[:, 0]], -1))
+    np.testing.assert_array_equal(b.a_future, np.stack([b.s_future[:, 0], -b.s_future[:, 0]], -1))
+    np.testing.assert_array_equal(b.g, b.s_future[:, [2, 0]])
+    np.testing.assert_array_equal(b.g_cmd, np.stack([-b.s[:, 1], -b.s[:, 0] - 0.5], -1))
+
+
 @pytest.mark.parametrize("gamma,k_max", [(0.9, 5), (0.95, 40), (0.99, 1000), (0.99, 1)])
 def test_truncated_geometric_matches_its_pmf(gamma, k_max):
     """Total-variation distance between 200k draws and gamma^k / Z on {1..k_max} below 0.01
@@ -659,18 +702,26 @@ def test_capture_video_writes_a_png(tmp_path):
     assert len(pngs) == 2 and all(open(os.path.join(summary["run_dir"], "videos", p), "rb").read(8) == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
-def test_eval_sampled_adds_the_same_episodes_with_sampled_actions():
-    """--eval-sampled leaves the tanh(mean) figures as they are and adds sampled_* ones."""
-    out = {}
-    for flag in ([], ["--eval-sampled"]):
-        args, train, ts, _ = nets_and_batch(flag)
-        out[bool(flag)] = jax.device_get(jax.jit(train.evaluate)(ts.params["actor"], jax.random.PRNGKey(5)))
-    plain, both = out[False], out[True]
-    assert set(both) == set(plain) | {f"sampled_{m}" for m in plain}
-    for m in plain:
-        np.testing.assert_array_equal(both[m], plain[m], err_msg=m)
-    assert 0.0 <= both["sampled_success_rate"] <= 1.0
-    assert both["sampled_final_dist"] != both["final_dist"]  # other actions: other end points
+@pytest.mark.parametrize("algo", ["hcrl", "td3"])
+def test_evaluation_plays_each_start_and_goal_both_ways(algo):
+    """Every evaluation reports sampled actions (the headline: the paper's evaluator) and the
+    deterministic tanh(mean), from the same starts and goals. A policy whose std is at its floor
+    acts (almost) deterministically, so the two agree on the same episodes; a wide one differs."""
+    _, train, ts = nets_and_batch()[:3] if algo == "hcrl" else td_setup("td3")[1:]
+    evaluate = jax.jit(train.evaluate)
+    res = jax.device_get(evaluate(ts.params["actor"], jax.random.PRNGKey(5)))
+    metrics = ("success_rate", "time_near_goal", "final_dist", "episode_length")
+    assert set(res) == {f"{p}_{m}" for p in ("sampled", "deterministic") for m in metrics}
+    assert hcrl.HEADLINE == "sampled_success_rate" and 0.0 <= res[hcrl.HEADLINE] <= 1.0
+    assert res["sampled_final_dist"] != res["deterministic_final_dist"]  # other actions: other end points
+    again = jax.device_get(evaluate(ts.params["actor"], jax.random.PRNGKey(5)))
+    assert again == res
+    if algo == "hcrl":  # log_std at its floor (-5) through a large negative bias of the raw head
+        actor = jax.tree_util.tree_map_with_path(
+            lambda p, x: x.at[2:].set(-1e3) if "Dense_2" in jax.tree_util.keystr(p) and x.ndim == 1 else x,
+            ts.params["actor"])
+        narrow = jax.device_get(evaluate(actor, jax.random.PRNGKey(5)))
+        np.testing.assert_allclose(narrow["sampled_final_dist"], narrow["deterministic_final_dist"], rtol=0.05)
 
 
 def test_auto_reset_draws_new_goals():
@@ -718,7 +769,7 @@ def test_git_state_names_the_commit_and_uncommitted_changes(tmp_path):
 
 
 @pytest.mark.parametrize("extra", [
-    [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed", "--eval-sampled"],
+    [], ["--ablation", "stop_grad"], ["--ablation", "state_goal"], ["--goal-sampling", "fixed"],
     ["--algo", "crl"], ["--contrastive-loss", "sigmoid", "--energy", "dot"],
     ["--algo", "sac"], ["--algo", "sac_her"], ["--algo", "td3"], ["--algo", "td3_her"],
 ])
@@ -728,19 +779,20 @@ def test_end_to_end_outputs(tmp_path, extra):
     assert summary["env_steps"] == plan["total_env_steps"] >= 400
     assert on_disk["status"] == "done" and on_disk["env_steps"] == summary["env_steps"]
     assert len(rows) == 2 and int(rows[-1]["env_steps"]) == summary["env_steps"]
-    for key in ["success_rate", "time_near_goal", "final_dist", "sps"]:
+    for key in ["sampled_success_rate", "deterministic_success_rate", "sampled_time_near_goal",
+                "deterministic_final_dist", "sps"]:
         assert np.isfinite(float(rows[-1][key]))
-    assert 0.0 <= float(rows[-1]["success_rate"]) <= 1.0
-    if "--eval-sampled" in extra:
-        assert 0.0 <= float(rows[-1]["sampled_success_rate"]) <= 1.0
-        assert on_disk["final"]["sampled_success_rate"]["per_seed"]
+        assert key == "sps" or on_disk["final"][key]["per_seed"]
+    assert 0.0 <= float(rows[-1]["sampled_success_rate"]) <= 1.0
+    assert on_disk["headline"] == "sampled_success_rate"
+    assert on_disk["config"]["backend"] == "analytic" and on_disk["config"]["energy"] in ENERGIES + ["auto"]
     assert on_disk["compile_s"] > 0 and on_disk["steady_sps"] > 0 and on_disk["versions"]["jax"] == jax.__version__
 
 
 def test_two_seeds_in_one_process(tmp_path):
     summary, rows, _ = run_cli(tmp_path, "--num-seeds", "2", "--seed", "7")
     assert {int(r["seed"]) for r in rows} == {7, 8} and len(rows) == 4
-    assert len(summary["final"]["success_rate"]["per_seed"]) == 2
+    assert len(summary["final"][hcrl.HEADLINE]["per_seed"]) == 2
     a, b = [r for r in rows if r["env_steps"] == rows[-1]["env_steps"]]
     assert a["actor_loss"] != b["actor_loss"]  # independent seeds, not copies
     # one seed alone runs unbatched (over_seeds); it must train as the same seed does in a batch
@@ -775,7 +827,6 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("argv,flag", [
-    (["--env", "nope"], "--env"),
     (["--batch-size", "7"], "--batch-size"),
     (["--algo", "crl", "--ablation", "stop_grad"], "--ablation"),
     (["--load-model", "/no/such/file"], "--load-model"),
@@ -788,7 +839,7 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--algo", "sac_her", "--energy", "dot"], "--energy"),
     (["--algo", "td3", "--her-ratio", "0.5"], "--her-ratio"),
     (["--algo", "sac", "--policy-delay", "3"], "--policy-delay"),
-    (["--algo", "td3", "--eval-sampled"], "--eval-sampled"),
+    (["--goal-sampling", "fixed", "--contrastive-loss", "infonce_bwd"], "--contrastive-loss infonce_bwd"),
     (["--tau", "0.1"], "--tau"),
     (["--algo", "sac_her", "--her-ratio", "1.5"], "--her-ratio"),
     (["--num-devices", "3"], "--num-devices 3: only 2 device"),
@@ -883,6 +934,51 @@ def test_nan_stops_the_run_and_keeps_the_summary(tmp_path):
     assert summary["status"] == "nan" and summary["nan"]["env_steps"] > 0
 
 
+def test_unknown_task_and_help_list_the_task_names(capsys):
+    """--env is a choice: --help (and shell completion) lists every task; a wrong name is refused
+    with the list."""
+    for argv in (["--help"], ["--env", "no_such_task"]):
+        with pytest.raises(SystemExit):
+            parse(argv)
+        out = capsys.readouterr()
+        assert all(name in out.out + out.err for name in envs.REGISTRY), argv
+
+
+def test_load_model_refuses_a_file_that_is_not_this_runs_model(tmp_path):
+    """A file that is no saved model, or one of other networks, is an error naming the file and
+    what was expected; no run folder is made."""
+    junk = tmp_path / "junk.msgpack"
+    junk.write_bytes(b"not a model")
+    crl_model = tmp_path / "crl.msgpack"
+    env = envs.make_env("point_mass")
+    crl = hcrl.make_train(hcrl.validate(parse([*TINY, "--algo", "crl"]), env), env)
+    crl_model.write_bytes(flax.serialization.to_bytes(crl.init(jax.random.PRNGKey(0)).params))
+    for path, why in ((junk, "is not a saved model"), (crl_model, "does not hold parameters of these flags")):
+        with pytest.raises(ValueError, match=f"--load-model '{path}' {why}.*--save-model writes"):
+            hcrl.main(parse([*TINY, "--logdir", str(tmp_path / "runs"), "--load-model", str(path), "--eval-only"]))
+    assert not (tmp_path / "runs").exists()
+
+
+# JaxGCRL's default backend of every family (ALGOS.md's task table): what --backend auto runs
+JAXGCRL_BACKEND = {"ant": "spring", "simple": "spring", "humanoid": "spring", "reacher": "generalized",
+                   "pusher": "generalized", "cheetah": "mjx", "arm": "mjx", "point": "analytic"}
+
+
+def test_backend_auto_is_the_physics_of_jaxgcrls_runs():
+    for name in envs.REGISTRY:
+        want = "mjx" if name == "ant_push" else JAXGCRL_BACKEND[name.split("_")[0].rstrip("2")]
+        assert envs.default_backend(name) == want, name
+    args = hcrl.validate(parse(TINY), envs.make_env("point_mass"))
+    assert args.backend == "analytic"  # resolved once, and recorded as run (summary.json's config)
+
+
+def test_importing_prints_nothing_a_user_cannot_use():
+    """MuJoCo's "Failed to import warp" lines and brax's maintenance warning are dropped."""
+    out = subprocess.run([sys.executable, "-c", "import hcrl, envs; envs.make_env('ant')"],
+                         capture_output=True, text=True, cwd=HERE)
+    assert out.returncode == 0 and out.stdout == "" and "warp" not in out.stderr and "Warning" not in out.stderr, out
+
+
 def test_cli_entry_point_reports_errors(tmp_path):
     out = subprocess.run([sys.executable, os.path.join(HERE, "hcrl.py"), *TINY, "--logdir", str(tmp_path),
                           "--batch-size", "5"], capture_output=True, text=True, cwd=HERE)
@@ -894,7 +990,7 @@ def test_point_mass_learns(tmp_path):
     summary = hcrl.main(parse(["--env", "point_mass", "--num-envs", "16", "--batch-size", "49",
                                "--total-env-steps", "50000", "--num-evals", "4", "--num-eval-envs", "64",
                                "--logdir", str(tmp_path)]))
-    assert summary["final"]["success_rate"]["mean"] >= 0.6, summary["final"]
+    assert summary["final"][hcrl.HEADLINE]["mean"] >= 0.6, summary["final"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -1055,7 +1151,7 @@ def test_point_mass_learns_sac_her(tmp_path):
                                "--unroll-length", "2", "--min-replay-size", "100", "--hidden-dim", "128",
                                "--total-env-steps", "32000", "--num-evals", "2", "--num-eval-envs", "64",
                                "--logdir", str(tmp_path)]))
-    assert summary["final"]["success_rate"]["mean"] >= 0.6, summary["final"]
+    assert summary["final"][hcrl.HEADLINE]["mean"] >= 0.6, summary["final"]
 
 
 def test_baseline_buffer_stores_pre_reset_next_obs_and_no_termination_on_time_limit():
