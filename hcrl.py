@@ -20,9 +20,13 @@ import json
 import math
 import os
 import platform
+import re
+import signal
 import subprocess
 import sys
+import threading
 import time
+import zipfile
 from dataclasses import dataclass
 from typing import Any, Dict, Literal, NamedTuple, Optional, Tuple
 
@@ -64,6 +68,22 @@ class Args:
     """evaluate the --load-model parameters and exit without training"""
     logdir: str = "runs"
     """where run folders (CSV, TensorBoard, JSON summary, checkpoints) go"""
+    resume: Optional[str] = None
+    """continue the run in this run folder from its newest checkpoint, in the same files; the run's
+    flags are kept (a different one is an error naming it), a larger --total-env-steps extends it"""
+    checkpoint_every: int = 1
+    """write a full checkpoint (networks, Adam states, replay, env states, keys, counters) to
+    `checkpoints/` after every N-th evaluation and at the end; 0 = only when a run pauses or is
+    interrupted (SIGINT/SIGTERM)"""
+    keep_checkpoints: int = 1
+    """how many of the newest checkpoints stay in `checkpoints/`"""
+    stop_after_seconds: Optional[float] = None
+    """pause before an epoch that would end later than this many seconds after the start: write a
+    checkpoint, set summary.json's status to paused and exit with code 75; --resume continues"""
+    progress_every: int = 1
+    """in-epoch progress lines (env steps, env steps/s, ETA; at most one per 10 s): a host
+    callback after every N-th training step (each step runs all its minibatch updates first);
+    0 = none, and the epoch compiles without the callback"""
 
     # Environment
     env: EnvName = "ant"
@@ -250,6 +270,13 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     if args.global_negatives and (args.num_devices == 1 or args.algo in BASELINES):
         errors.append("--global-negatives gathers contrastive negatives across devices: it needs "
                       "--num-devices > 1 and --algo hcrl or crl")
+    for name in ("checkpoint_every", "progress_every"):
+        if getattr(args, name) < 0:
+            errors.append(f"{flag(name)} {getattr(args, name)} must be >= 0")
+    if args.keep_checkpoints < 1:
+        errors.append(f"--keep-checkpoints {args.keep_checkpoints} must be at least 1 (the newest)")
+    if args.stop_after_seconds is not None and not args.stop_after_seconds > 0:
+        errors.append(f"--stop-after-seconds {args.stop_after_seconds} must be positive")
     if args.eval_only and not args.load_model:
         errors.append("--eval-only needs --load-model PATH")
     if args.load_model and not os.path.isfile(args.load_model):
@@ -1025,11 +1052,23 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
         carry, _ = jax.lax.scan(lambda c, x: (update_fn(c, x)[0], None), carry, head, unroll=args.update_unroll)
         return update_fn(carry, last)
 
-    def train_epoch(ts: TrainState, num_steps: int):
+    def train_epoch(ts: TrainState, num_steps: int, report=None):
         """One jitted epoch: num_steps x (collect an unroll, then updates_per_step updates).
-        Metrics come back per training step, so a NaN can be traced to its step."""
+        Metrics come back per training step, so a NaN can be traced to its step. report(i, x):
+        a host callback after every --progress-every-th training step i (progress lines); None
+        compiles none, so the epoch is the same program as without progress."""
         step_fn = baseline_training_step if args.algo in BASELINES else training_step  # BASELINE sac/td3
-        return jax.lax.scan(step_fn, ts, None, num_steps)
+        if report is None:
+            return jax.lax.scan(step_fn, ts, None, num_steps)
+
+        def step_and_report(ts, i):
+            ts, metrics = step_fn(ts, None)
+            # the step's actor loss as an operand: the callback runs once the step's updates are done
+            jax.lax.cond((i + 1) % args.progress_every == 0,
+                         lambda: jax.debug.callback(report, i, metrics["actor_loss"]), lambda: None)
+            return ts, metrics
+
+        return jax.lax.scan(step_and_report, ts, jnp.arange(num_steps))
 
     # EVAL
     def rollout(actor_params, inner, act_key):
@@ -1089,9 +1128,10 @@ def over_devices(f, num_devices: int, in_specs, out_specs):
     return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
 
 
-def jitted(train: Train, args: Args, plan: Dict[str, int]):
+def jitted(train: Train, args: Args, plan: Dict[str, int], report=None):
     """init, prefill, one epoch and evaluate, each jitted over the seeds (vmap) inside one
-    program per device (shard_map); the state is donated from call to call."""
+    program per device (shard_map); the state is donated from call to call. report: the
+    epoch's progress callback (train_epoch), or None."""
     whole = jax.sharding.PartitionSpec()
 
     def parallel(f, in_specs, out_specs, **jit_kw):
@@ -1100,17 +1140,19 @@ def jitted(train: Train, args: Args, plan: Dict[str, int]):
     return (parallel(train.init, (whole,), train.specs),
             parallel(lambda ts: train.prefill(ts, plan["prefill_unrolls"]), (train.specs,), train.specs,
                      donate_argnums=0),
-            parallel(lambda ts: train.train_epoch(ts, plan["steps_per_epoch"]), (train.specs,),
+            parallel(lambda ts: train.train_epoch(ts, plan["steps_per_epoch"], report), (train.specs,),
                      (train.specs, whole), donate_argnums=0),
             parallel(train.evaluate, (whole, whole), whole))
 
 
-def run_plan(args: Args) -> Dict[str, int]:
-    """Exact step accounting: prefill, then num_evals epochs of equal length; >= total_env_steps."""
+def run_plan(args: Args, steps_per_epoch: Optional[int] = None) -> Dict[str, int]:
+    """Exact step accounting: prefill, then num_evals epochs of equal length; >= total_env_steps.
+    A resumed run passes its own epoch length, so the epochs it has done keep theirs."""
     per_unroll = args.num_envs * args.unroll_length
     prefill_unrolls = math.ceil(args.min_replay_size / args.unroll_length)
     remaining = max(args.total_env_steps - prefill_unrolls * per_unroll, 0)
-    steps_per_epoch = max(1, math.ceil(remaining / (args.num_evals * per_unroll)))
+    if steps_per_epoch is None:
+        steps_per_epoch = max(1, math.ceil(remaining / (args.num_evals * per_unroll)))
     total = (prefill_unrolls + args.num_evals * steps_per_epoch) * per_unroll
     return {"prefill_unrolls": prefill_unrolls, "steps_per_epoch": steps_per_epoch,
             "env_steps_per_epoch": steps_per_epoch * per_unroll,
@@ -1158,6 +1200,237 @@ def load_params(path: str, template):
     return flax.serialization.from_state_dict(template, tree)
 
 
+# =========================================================================================
+# CHECKPOINTS: everything the next epoch depends on, in one file, so a resumed run is the
+# unbroken one bit for bit
+# =========================================================================================
+# A checkpoint is one .npz: the TrainState's leaves in tree order (every network, Adam state,
+# log-alpha, target network, the replay with its ring position and episode ids, the env states,
+# the training key) and a JSON manifest: the run's flags, its plan, the epochs done, the
+# logger's position and the summary so far. Evaluation keys need no saving: they are
+# fold_in(k_eval, epoch + 1) of the seed's key. Plain numpy rather than orbax-checkpoint: as
+# fast here, and nothing to install where runs happen (README, "Checkpoints and resume").
+CHECKPOINT_FORMAT = 1  # what a checkpoint holds and how; a reader refuses any other
+CHECKPOINT_NAME = re.compile(r"step_\d{12}\.npz")  # step_{env steps}: newest last in name order
+# The flags a resumed run may change, none of which changes a number the run computes; any
+# other flag that differs from the run's is refused
+RESUME_FLAGS = ("resume", "logdir", "total_env_steps", "stop_after_seconds", "checkpoint_every",
+                "keep_checkpoints", "progress_every", "save_model", "capture_video", "track",
+                "wandb_project_name", "wandb_entity")
+
+
+def cli_flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+class Checkpoint(NamedTuple):
+    path: str
+    manifest: Dict[str, Any]
+    leaves: Optional[list]  # numpy arrays in tree order; None when only the manifest was read
+
+
+def leaf_specs(tree) -> list:
+    """[path, shape, dtype] of every leaf: what a checkpoint is checked against before loading."""
+    return [[jax.tree_util.keystr(p), list(x.shape), str(x.dtype)]
+            for p, x in jax.tree_util.tree_leaves_with_path(tree)]
+
+
+def checkpoint_paths(folder: str) -> list:
+    names = sorted(n for n in os.listdir(folder) if CHECKPOINT_NAME.fullmatch(n)) if os.path.isdir(folder) else []
+    return [os.path.join(folder, n) for n in names]
+
+
+def newest_checkpoint(run_dir: str) -> str:
+    if not os.path.isdir(run_dir):
+        raise ValueError(f"--resume {run_dir}: no such run folder")
+    paths = checkpoint_paths(os.path.join(run_dir, "checkpoints"))
+    if not paths:
+        raise ValueError(f"--resume {run_dir}: no checkpoint in {os.path.join(run_dir, 'checkpoints')} "
+                         f"(one is written at every evaluation, --checkpoint-every, and when a run pauses or is interrupted)")
+    return paths[-1]
+
+
+def write_checkpoint(path: str, leaves: list, manifest_json: str) -> None:
+    """Written to a temporary file, synced, then renamed over `path`: a crash leaves the old file
+    or the new one, never half of one."""
+    arrays = {f"leaf{i:05d}": x for i, x in enumerate(leaves)}
+    with open(path + ".tmp", "wb") as f:
+        np.savez(f, manifest=np.frombuffer(manifest_json.encode(), np.uint8), **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(path + ".tmp", path)
+
+
+def read_checkpoint(path: str, arrays: bool = True) -> Checkpoint:
+    """The manifest (and the arrays) of a checkpoint; a missing, truncated or foreign file, or one
+    of another format, is a one-line error naming it."""
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"--resume: {path} is not a readable checkpoint ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else ''}); truncated, or not written by hcrl.py") from e
+    if not isinstance(z, np.lib.npyio.NpzFile) or "manifest" not in z.files:
+        raise ValueError(f"--resume: {path} is not an hcrl.py checkpoint (no manifest)")
+    with z:
+        try:
+            manifest = json.loads(z["manifest"].tobytes())
+            if not isinstance(manifest, dict) or manifest.get("format") != CHECKPOINT_FORMAT:
+                raise ValueError(f"--resume: {path} is checkpoint format {manifest.get('format')}; "
+                                 f"this hcrl.py reads format {CHECKPOINT_FORMAT}")
+            leaves = [z[f"leaf{i:05d}"] for i in range(len(manifest["leaves"]))] if arrays else None
+        except (KeyError, OSError, EOFError, zipfile.BadZipFile, json.JSONDecodeError, AttributeError) as e:
+            raise ValueError(f"--resume: {path} is damaged ({type(e).__name__}: {e})") from e
+    return Checkpoint(path, manifest, leaves)
+
+
+def resumed_flags(args: Args, ck: Checkpoint) -> Args:
+    """A resumed run keeps its flags; only RESUME_FLAGS come from the command line, and any
+    other flag that differs from the run's is an error naming it (parse_args fills the flags
+    left out with the run's own)."""
+    for name, value in ck.manifest["flags"].items():
+        if name not in RESUME_FLAGS and getattr(args, name, None) != value:
+            raise ValueError(f"{cli_flag(name)} {getattr(args, name, None)} conflicts with the run's "
+                             f"{cli_flag(name)} {value} ({ck.path}): a resumed run keeps its flags; only "
+                             f"{', '.join(cli_flag(n) for n in RESUME_FLAGS[2:])} may change")
+    return args
+
+
+def resumed_plan(args: Args, ck: Checkpoint) -> Tuple[Args, Dict[str, int]]:
+    """The resumed run's epochs keep their length; a new --total-env-steps sets how many there are."""
+    m, old = ck.manifest, ck.manifest["summary"]["plan"]
+    if args.total_env_steps != m["flags"]["total_env_steps"]:
+        left = max(args.total_env_steps - old["prefill_env_steps"], 0)
+        args = dataclasses.replace(args, num_evals=max(1, math.ceil(left / old["env_steps_per_epoch"])))
+    if m["epochs_done"] >= args.num_evals:
+        raise ValueError(f"--total-env-steps {args.total_env_steps}: the run in {args.resume} has taken "
+                         f"{m['env_steps']:,} env steps ({m['epochs_done']} of its epochs of {old['env_steps_per_epoch']:,}); "
+                         f"pass a larger --total-env-steps to extend it")
+    return args, run_plan(args, old["steps_per_epoch"])
+
+
+def check_run_files(ck: Checkpoint, run_dir: str) -> None:
+    """The folder's progress.csv must hold what the checkpoint logged: a CSV cut short or of
+    another run is refused before anything is written."""
+    at = ck.manifest["logger"]
+    if not at["csv_fields"]:
+        return
+    path = os.path.join(run_dir, "progress.csv")
+    size = os.path.getsize(path) if os.path.isfile(path) else 0
+    with open(path, newline="") if size else open(os.devnull) as f:
+        header = next(csv.reader([f.readline()]), [])
+    if size < at["csv_bytes"] or header != at["csv_fields"]:
+        raise ValueError(f"--resume: {path} ({size:,} bytes) is not the log that {ck.path} continues "
+                         f"({at['csv_bytes']:,} bytes with columns {', '.join(at['csv_fields'][:3])}, ...)")
+
+
+def restore_state(ck: Checkpoint, template, train: Train, args: Args) -> TrainState:
+    """The checkpoint's TrainState, checked leaf by leaf against what the run's flags build, and
+    placed on the devices as a fresh one is (split as train.specs says)."""
+    want, got = leaf_specs(template), ck.manifest["leaves"]
+    if want != got:
+        diff = next(((w, g) for w, g in zip(want, got) if w != g), (f"{len(want)} leaves", f"{len(got)}"))
+        raise ValueError(f"--resume: {ck.path} holds a state that this hcrl.py does not build from the run's "
+                         f"flags (first difference: {diff[0]} here, {diff[1]} in the file): another version wrote it")
+    for (path, shape, dtype), x in zip(got, ck.leaves):
+        if [list(x.shape), str(x.dtype)] != [shape, dtype]:
+            raise ValueError(f"--resume: {ck.path} is damaged: {path} is {x.dtype}{list(x.shape)}, "
+                             f"its manifest says {dtype}{shape}")
+    tree = jax.tree.unflatten(jax.tree.structure(template), ck.leaves)
+    if args.num_devices == 1:
+        return jax.device_put(tree)
+    mesh = jax.sharding.Mesh(np.array(jax.devices()[:args.num_devices]), (AXIS,))
+    return jax.tree.map(lambda spec, sub: jax.device_put(sub, jax.sharding.NamedSharding(mesh, spec)),
+                        train.specs, tree, is_leaf=lambda s: isinstance(s, jax.sharding.PartitionSpec))
+
+
+class Checkpoints:
+    """A run's checkpoints/ folder. The host copy is taken at once (the next epoch reuses the
+    donated device state); a worker thread writes it while that epoch runs; the newest `keep`
+    stay."""
+
+    def __init__(self, folder: str, keep: int):
+        self.folder, self.keep, self.thread, self.error, self.write_s = folder, keep, None, None, 0.0
+        for name in os.listdir(folder) if os.path.isdir(folder) else []:  # a write cut by a kill leaves its temporary file
+            if name.endswith(".npz.tmp"):
+                os.remove(os.path.join(folder, name))
+
+    def save(self, ts: TrainState, manifest: Dict[str, Any]) -> str:
+        self.wait()
+        os.makedirs(self.folder, exist_ok=True)
+        host = [np.array(x) for x in jax.tree.leaves(ts)]  # copies, not views of donated buffers
+        text = json.dumps({**manifest, "format": CHECKPOINT_FORMAT, "leaves": leaf_specs(ts)}, default=float)
+        path = os.path.join(self.folder, f"step_{manifest['env_steps']:012d}.npz")
+        self.thread = threading.Thread(target=self.write, args=(path, host, text))
+        self.thread.start()
+        return path
+
+    def write(self, path: str, leaves: list, text: str) -> None:
+        try:
+            t0 = time.time()
+            write_checkpoint(path, leaves, text)
+            for old in checkpoint_paths(self.folder)[:-self.keep]:
+                os.remove(old)
+            self.write_s = time.time() - t0
+        except BaseException as e:  # raised in the main thread by wait()
+            self.error = e
+
+    def wait(self) -> None:
+        if self.thread is not None:
+            self.thread.join()
+            self.thread = None
+        if self.error is not None:
+            raise self.error
+
+
+# =========================================================================================
+# MEMORY GUARD: the state's bytes against the device's free memory, before allocating any
+# =========================================================================================
+def state_bytes(template, train: Train, args: Args) -> Tuple[int, int]:
+    """(replay buffer, everything else) bytes of the TrainState on one device: the envs and
+    their replay are split over --num-devices, the rest is on every device."""
+    def per_device(spec, sub):
+        total = sum(math.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(sub))
+        return total // args.num_devices if AXIS in spec else total
+    sizes = jax.tree.map(per_device, train.specs, template, is_leaf=lambda s: isinstance(s, jax.sharding.PartitionSpec))
+    buffer = sum(jax.tree.leaves(sizes.buffer))
+    return buffer, sum(jax.tree.leaves(sizes)) - buffer
+
+
+def free_memory(device) -> Optional[int]:
+    """Free bytes on the device: the allocator's limit less what it holds; a CPU device has the
+    host's available memory (shared by every CPU device). None when neither is known."""
+    stats = device.memory_stats()
+    if stats and "bytes_limit" in stats:
+        return stats["bytes_limit"] - stats.get("bytes_in_use", 0)
+    try:
+        with open("/proc/meminfo") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration):
+        return None
+
+
+def fmt_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1000:
+            return f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:,.1f} TB"
+
+
+def check_memory(template, train: Train, args: Args) -> None:
+    """Stop a run whose state cannot fit, with the estimate and the flags that set it."""
+    buffer, rest = state_bytes(template, train, args)
+    device = jax.devices()[0]
+    free = free_memory(device)
+    need = (buffer + rest) * (args.num_devices if device.platform == "cpu" else 1)
+    if free is not None and need > free:
+        raise ValueError(
+            f"--max-replay-size {args.max_replay_size} x --num-envs {args.num_envs} x --num-seeds {args.num_seeds}: "
+            f"the replay buffer needs {fmt_bytes(buffer)} and the networks, Adam and env states {fmt_bytes(rest)} "
+            f"per device ({args.num_devices} device(s)), more than the {fmt_bytes(free)} free on "
+            f"{device.device_kind}; lower --max-replay-size, --num-envs or --num-seeds, or add --num-devices")
+
+
 def versions() -> Dict[str, Any]:
     import brax
     import mujoco
@@ -1202,22 +1475,32 @@ def fmt_time(seconds: float) -> str:
 
 
 class Logger:
-    """CSV rows (one per seed and evaluation), TensorBoard scalars and optional wandb."""
+    """CSV rows (one per seed and evaluation), TensorBoard scalars and optional wandb. A resumed
+    run goes on in the same folder from its checkpoint's position `at`: the CSV is cut back to
+    it and TensorBoard hides the run's events past it (purge_step), so the epochs after the
+    checkpoint, run again, leave no row twice and none missing."""
 
-    def __init__(self, args: Args, run_dir: str):
+    def __init__(self, args: Args, run_dir: str, at: Optional[Dict[str, Any]] = None):
         from tensorboardX import SummaryWriter
 
         self.csv_path = os.path.join(run_dir, "progress.csv")
-        self.csv_file, self.writer_csv = None, None
-        self.tb = SummaryWriter(run_dir)
-        self.tb.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
-            f"|{k}|{v}|" for k, v in vars(args).items()))
+        self.csv_file, self.writer_csv, self.step = None, None, (at or {}).get("tb_step", 0)
+        if at and at["csv_fields"]:
+            with open(self.csv_path, "r+b") as f:
+                f.truncate(at["csv_bytes"])
+            self.csv_file = open(self.csv_path, "a", newline="")
+            self.writer_csv = csv.DictWriter(self.csv_file, fieldnames=at["csv_fields"])
+        self.tb = SummaryWriter(run_dir, purge_step=self.step + 1 if at else None)
+        if not at:
+            self.tb.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
+                f"|{k}|{v}|" for k, v in vars(args).items()))
         self.wandb = None
         if args.track:
             import wandb
 
             wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, config=vars(args),
-                       name=os.path.basename(run_dir), dir=run_dir)
+                       name=os.path.basename(run_dir), dir=run_dir,
+                       id=(at or {}).get("wandb_id"), resume="allow" if at else None)
             self.wandb = wandb
 
     def log(self, env_steps: int, rows: list, scalars: Dict[str, float]) -> None:
@@ -1230,8 +1513,15 @@ class Logger:
         for k, v in scalars.items():
             self.tb.add_scalar(k, v, env_steps)
         self.tb.flush()
+        self.step = env_steps
         if self.wandb:
             self.wandb.log(scalars, step=env_steps)
+
+    def position(self) -> Dict[str, Any]:
+        """Where the log stands: a checkpoint records it, and a resume goes on from there."""
+        return {"csv_bytes": os.path.getsize(self.csv_path) if self.csv_file else 0,
+                "csv_fields": list(self.writer_csv.fieldnames) if self.writer_csv else None,
+                "tb_step": self.step, "wandb_id": self.wandb.run.id if self.wandb else None}
 
     def close(self):
         if self.csv_file:
@@ -1241,42 +1531,173 @@ class Logger:
             self.wandb.finish()
 
 
+PROGRESS_SECONDS = 10.0  # at most one in-epoch line this often: a person can follow it, a log stays short
+
+
+class Progress:
+    """Lines from inside an epoch (--progress-every), printed by the training steps' host
+    callback: training step, env steps, env steps/s and ETA. vmap and shard_map call it once per
+    seed and device for each step, so a step is printed once."""
+
+    def __init__(self, args: Args, plan: Dict[str, int]):
+        self.args, self.plan, self.lock = args, plan, threading.Lock()
+        self.start(0, 0)
+
+    def start(self, epoch: int, env_steps: int) -> None:
+        with self.lock:
+            self.epoch, self.env_steps, self.t0, self.shown = epoch, env_steps, time.time(), -1
+            self.last = self.t0
+
+    def __call__(self, step, _after) -> None:
+        step, now = int(step), time.time()
+        with self.lock:
+            if step <= self.shown or now - self.last < PROGRESS_SECONDS:
+                return
+            self.shown, self.last = step, now
+        args, plan = self.args, self.plan
+        done = (step + 1) * args.num_envs * args.unroll_length  # this epoch's env steps per seed
+        rate = done / (now - self.t0)
+        at = self.env_steps + done
+        print(f"  epoch {self.epoch + 1}/{args.num_evals}: training step {step + 1}/{plan['steps_per_epoch']} | "
+              f"{at:,}/{plan['total_env_steps']:,} env steps | {rate * args.num_seeds:,.0f} sps | "
+              f"epoch ETA {fmt_time((plan['env_steps_per_epoch'] - done) / rate)} | "
+              f"run ETA {fmt_time((plan['total_env_steps'] - at) / rate)}", flush=True)
+
+
+class Stop:
+    """Why the loop over epochs ends early. SIGINT/SIGTERM: the epoch in flight finishes, is
+    evaluated and checkpointed, and the run exits (status interrupted); a second signal leaves at
+    once. --stop-after-seconds: the run pauses before an epoch that would end past its budget."""
+
+    def __init__(self, seconds: Optional[float], start: float):
+        self.seconds, self.start, self.signal, self.old = seconds, start, None, {}
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():  # only it may handle signals
+            self.old = {s: signal.signal(s, self.on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore(self) -> None:
+        for s, handler in self.old.items():
+            signal.signal(s, handler)
+
+    def on_signal(self, signum, frame):
+        if self.signal is not None:
+            raise KeyboardInterrupt  # the second: leave now, the newest checkpoint stands
+        self.signal = signal.Signals(signum).name
+        print(f"{self.signal}: finishing the epoch in flight, then a checkpoint; again to exit at once",
+              file=sys.stderr, flush=True)
+
+    def reason(self, next_epoch_s: Optional[float]) -> Optional[str]:
+        """Before an epoch: "interrupted", "paused" (it and its checkpoint would end after the
+        budget; their time is the last epoch's, unknown before a fresh run's first) or None."""
+        if self.signal is not None:
+            return "interrupted"
+        if self.seconds is not None and time.time() - self.start + (next_epoch_s or 0.0) > self.seconds:
+            return "paused"
+        return None
+
+
+def interruptible(f, *args):
+    """f(*args) in a worker thread, waited for in short joins: a signal handler runs only between
+    the main thread's bytecodes, so one blocking call (an epoch, or a compile: minutes on a slow
+    device) would hold a second Ctrl-C until it returned."""
+    out: Dict[str, Any] = {}
+
+    def run():
+        try:
+            out["value"] = f(*args)
+        except BaseException as e:  # raised again in the main thread
+            out["error"] = e
+
+    worker = threading.Thread(target=run, daemon=True)  # daemon: leaving at once does not wait for it
+    worker.start()
+    while worker.is_alive():
+        worker.join(0.05)
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
 def main(args: Args) -> Dict[str, Any]:
+    """One run, or with --resume the rest of one (args as parse_args gives them: the flags a
+    resume leaves out hold the run's own). Returns the summary that summary.json holds."""
+    ck = read_checkpoint(newest_checkpoint(args.resume)) if args.resume else None
+    if ck is not None:
+        args = resumed_flags(args, ck)
     env = envs_lib.make_env(args.env, backend=args.backend)
+    flags = args  # as given, before validate fills and resolves them: what a resume compares with
     args = validate(args, env)
     plan = run_plan(args)
+    if ck is not None:
+        args, plan = resumed_plan(args, ck)
+        flags = dataclasses.replace(flags, num_evals=args.num_evals)
     train = make_train(args, env)
-    loaded = None
-    if args.load_model:  # checked before the run folder exists: a bad file leaves nothing behind
-        loaded = load_params(args.load_model, jax.eval_shape(train.init, jax.random.PRNGKey(0)).params)
-    run_name = f"{args.env}__{args.exp_name}__{args.algo}__{args.seed}__{int(time.time())}"
-    run_dir = os.path.join(args.logdir, run_name)
-    os.makedirs(run_dir, exist_ok=True)
-    print(f"run {run_name}: {plan['total_env_steps']:,} env steps "
-          f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
-          f"{args.num_seeds} seed(s), {args.backend} physics, energy {args.energy}, {args.num_devices} x {jax.devices()[0].device_kind}", flush=True)
-
     seeds = np.arange(args.seed, args.seed + args.num_seeds)
     # Seeding: one key per seed, split by name so no stream is reused.
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
     k_train, k_eval = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
-    vinit, vprefill, vepoch, veval = jitted(train, args, plan)
+    progress = Progress(args, plan) if args.progress_every else None
+    vinit, vprefill, vepoch, veval = jitted(train, args, plan, progress)
+    template = jax.eval_shape(vinit, k_train)
+    check_memory(template, train, args)  # before anything is allocated
 
-    ts = vinit(k_train)
-    if loaded is not None:
-        ts = ts._replace(params=jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_seeds,) + x.shape), loaded))
+    # every file and flag is checked before the run folder is touched: a bad one leaves it as it was
+    loaded = None
+    if args.load_model and ck is None:
+        loaded = load_params(args.load_model, jax.eval_shape(train.init, jax.random.PRNGKey(0)).params)
+    if ck is None:
+        run_dir = os.path.join(args.logdir, f"{args.env}__{args.exp_name}__{args.algo}__{args.seed}__{int(time.time())}")
+        what = f"run {os.path.basename(run_dir)}"
+    else:
+        run_dir = args.resume
+        check_run_files(ck, run_dir)
+        ts = restore_state(ck, template, train, args)
+        ck = ck._replace(leaves=None)  # the host copy is not needed once the state is on the devices
+        what = f"resume {run_dir} at {ck.manifest['env_steps']:,} env steps (epoch {ck.manifest['epochs_done']})"
+    os.makedirs(run_dir, exist_ok=True)
+    print(f"{what}: {plan['total_env_steps']:,} env steps "
+          f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
+          f"{args.num_seeds} seed(s), {args.backend} physics, energy {args.energy}, {args.num_devices} x {jax.devices()[0].device_kind}", flush=True)
 
-    logger = Logger(args, run_dir)
-    summary: Dict[str, Any] = {"config": vars(args), "plan": plan, "versions": versions(), "headline": HEADLINE,
-                               "updates_per_training_step": train.updates_per_step, "seeds": seeds.tolist(),
-                               "status": "running", "evals": []}
+    if ck is None:
+        ts = vinit(k_train)
+        if loaded is not None:
+            ts = ts._replace(params=jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_seeds,) + x.shape), loaded))
+
+    logger = Logger(args, run_dir, ck and ck.manifest["logger"])
+    # one segment per process: a resumed run adds one, and the run's totals add them up
+    seg: Dict[str, Any] = {"status": "running", "from_env_steps": 0, "env_steps": 0, "compile_s": 0.0,
+                           "prefill_s": 0.0, "train_s": 0.0, "wall_s": 0.0, "steady_env_steps": 0,
+                           "versions": versions()}
+    if ck is None:
+        summary: Dict[str, Any] = {"config": vars(args), "plan": plan, "versions": seg["versions"], "headline": HEADLINE,
+                                   "updates_per_training_step": train.updates_per_step, "seeds": seeds.tolist(),
+                                   "status": "running", "evals": [], "segments": []}
+    else:
+        summary = ck.manifest["summary"]
+        last = summary["segments"][-1]
+        if last["status"] == "running":  # it was killed (or crashed) after this checkpoint
+            last["status"] = "killed"
+        changed = [f"{k} {last['versions'].get(k)} -> {v}" for k, v in seg["versions"].items()
+                   if not k.startswith("git") and last["versions"].get(k) != v]
+        if changed:
+            print(f"note: {run_dir} goes on with {', '.join(changed)}: from here on it is not bit-identical "
+                  f"to an unbroken run", file=sys.stderr, flush=True)
+        for k in ("final", "paused", "interrupted"):
+            summary.pop(k, None)
+        summary.update(config=vars(args), plan=plan, versions=seg["versions"], status="running")
+    summary["segments"].append(seg)
     summary_path = os.path.join(run_dir, "summary.json")
     start = time.time()
-    env_steps, compile_s, train_s, steady_steps = 0, 0.0, 0.0, 0
+    wall_before = sum(s["wall_s"] for s in summary["segments"][:-1])
+    done = ck.manifest["epochs_done"] if ck else 0  # epochs trained and evaluated
+    env_steps = seg["from_env_steps"] = ck.manifest["env_steps"] if ck else 0
+    epoch_s = ck.manifest["epoch_s"] if ck else None  # the last epoch's time with its evaluation and checkpoint
+    checkpoints = Checkpoints(os.path.join(run_dir, "checkpoints"), args.keep_checkpoints)
 
     def do_eval(params_actor, step_idx):
         k = jax.vmap(lambda k: jax.random.fold_in(k, step_idx))(k_eval)
-        r = jax.device_get(veval(params_actor, k))
+        r = interruptible(lambda: jax.device_get(veval(params_actor, k)))
         return {m: np.asarray(v) for m, v in r.items()}
 
     def record(res, extra_scalars, train_metrics):
@@ -1285,7 +1706,8 @@ def main(args: Args) -> Dict[str, Any]:
             rows.append({"env_steps": env_steps, "seed": int(seed),
                          **{m: float(v[i]) for m, v in res.items()},
                          **{m: float(v[i]) for m, v in train_metrics.items()},
-                         "sps": extra_scalars.get("charts/SPS", float("nan")), "elapsed_s": time.time() - start})
+                         "sps": extra_scalars.get("charts/SPS", float("nan")),
+                         "elapsed_s": wall_before + time.time() - start})
         scalars = {f"eval/{m}": float(v.mean()) for m, v in res.items()}
         scalars.update({f"eval/{m}_std": float(v.std()) for m, v in res.items()})
         if args.num_seeds > 1:
@@ -1295,11 +1717,30 @@ def main(args: Args) -> Dict[str, Any]:
         logger.log(env_steps, rows, scalars)
         summary["evals"].append({"env_steps": env_steps, **{m: v.tolist() for m, v in res.items()}})
 
+    def update_totals():
+        """The whole run's counters: every segment's times, this one's up to now."""
+        seg.update(wall_s=time.time() - start, env_steps=env_steps)
+        segs = summary["segments"]
+        summary.update({k: sum(s[k] for s in segs) for k in ("compile_s", "prefill_s", "train_s", "wall_s")})
+        steady = sum(s["steady_env_steps"] for s in segs)
+        summary.update(env_steps=env_steps, steady_sps=steady / summary["train_s"] if summary["train_s"] else None,
+                       end_to_end_sps=env_steps * args.num_seeds / summary["wall_s"])
+
     def write_summary():
+        update_totals()
         with open(summary_path + ".tmp", "w") as f:
             json.dump(summary, f, indent=1, default=float)
         os.replace(summary_path + ".tmp", summary_path)
 
+    def save_checkpoint():
+        update_totals()
+        summary["checkpoint"] = {"path": os.path.join("checkpoints", f"step_{env_steps:012d}.npz"),
+                                 "env_steps": env_steps, "epochs_done": done}
+        checkpoints.save(ts, {"flags": vars(flags), "epochs_done": done, "env_steps": env_steps,
+                              "epoch_s": epoch_s, "logger": logger.position(), "summary": summary})
+
+    stop = Stop(args.stop_after_seconds, start)
+    stop.install()
     try:
         if args.eval_only:
             res = do_eval(ts.params["actor"], 0)
@@ -1309,23 +1750,28 @@ def main(args: Args) -> Dict[str, Any]:
             print(f"eval of {args.load_model}: {fmt_success(res)}", flush=True)
             return summary
 
-        t0 = time.time()
-        ts = jax.block_until_ready(vprefill(ts))
-        env_steps = plan["prefill_env_steps"]
-        prefill_s = time.time() - t0
-        print(f"prefill: {env_steps:,} env steps per seed in {prefill_s:.1f}s (compile included)", flush=True)
-        for epoch in range(args.num_evals):
+        if ck is None:
             t0 = time.time()
-            if epoch == 0:  # compile explicitly, so compile time and steady speed are measured apart
-                compiled = vepoch.lower(ts).compile()
-                compile_s = time.time() - t0
-                print(f"compiled the training epoch in {compile_s:.1f}s", flush=True)
-                t0 = time.time()
-            ts, metrics = compiled(ts)
-            metrics = jax.device_get(metrics)
-            dt = time.time() - t0
-            train_s += dt
-            steady_steps += plan["env_steps_per_epoch"] * args.num_seeds  # compile timed apart: all steady
+            ts = interruptible(lambda: jax.block_until_ready(vprefill(ts)))
+            env_steps = plan["prefill_env_steps"]
+            seg["prefill_s"] = time.time() - t0
+            print(f"prefill: {env_steps:,} env steps per seed in {seg['prefill_s']:.1f}s (compile included)", flush=True)
+        t0 = time.time()  # compiled explicitly, so compile time and steady speed are measured apart
+        compiled = interruptible(lambda: vepoch.lower(ts).compile())
+        seg["compile_s"] = time.time() - t0
+        print(f"compiled the training epoch in {seg['compile_s']:.1f}s", flush=True)
+        first_epoch, loop_start, reason = done, time.time(), None
+        for epoch in range(done, args.num_evals):
+            reason = stop.reason(None if epoch_s is None else epoch_s + checkpoints.write_s)
+            if reason:
+                break
+            t0 = time.time()
+            if progress:
+                progress.start(epoch, env_steps)
+            ts, metrics = compiled(ts)  # dispatched: the host waits below, in reach of signals
+            metrics = interruptible(jax.device_get, metrics)
+            seg["train_s"] += time.time() - t0
+            seg["steady_env_steps"] += plan["env_steps_per_epoch"] * args.num_seeds  # compile timed apart: all steady
             env_steps += plan["env_steps_per_epoch"]
             bad = [m for m, v in metrics.items() if not np.all(np.isfinite(v))]
             if bad:  # NaN: say where, keep what was logged
@@ -1336,9 +1782,9 @@ def main(args: Args) -> Dict[str, Any]:
                 raise FloatingPointError(f"NaN in losses/{bad[0]} at env step {at:,} (epoch {epoch}); "
                                          f"logged results kept in {run_dir}")
             res = do_eval(ts.params["actor"], epoch + 1)
-            sps = steady_steps / train_s
-            elapsed = time.time() - start
-            eta = (args.num_evals - epoch - 1) * (elapsed - compile_s - prefill_s) / (epoch + 1)
+            sps = seg["steady_env_steps"] / seg["train_s"]
+            elapsed = wall_before + time.time() - start
+            eta = (args.num_evals - epoch - 1) * (time.time() - loop_start) / (epoch + 1 - first_epoch)
             train_means = {m: np.asarray(v).mean(axis=-1) for m, v in metrics.items()}  # (seeds,)
             record(res, {"charts/SPS": sps, "charts/env_steps": env_steps}, train_means)
             print(f"[{args.env} {args.algo}] step {env_steps:,}/{plan['total_env_steps']:,} | "
@@ -1352,32 +1798,84 @@ def main(args: Args) -> Dict[str, Any]:
                 record_video(env, train.nets, jax.tree.map(lambda x: x[0], ts.params["actor"]),
                              jax.random.fold_in(k_eval[0], 10_000 + epoch), args.episode_length,
                              os.path.join(run_dir, "videos", f"step_{env_steps}.png"))
+            done = epoch + 1
+            if args.checkpoint_every and done % args.checkpoint_every == 0 and done < args.num_evals:
+                save_checkpoint()
             write_summary()
+            epoch_s = time.time() - t0
 
-        total_s = time.time() - start
-        summary.update(
-            status="done", env_steps=env_steps, compile_s=compile_s, prefill_s=prefill_s, train_s=train_s,
-            wall_s=total_s, steady_sps=steady_steps / train_s if train_s else None,
-            end_to_end_sps=env_steps * args.num_seeds / total_s,
-            final={m: {"per_seed": v.tolist(), "mean": float(v.mean()), "std": float(v.std())}
-                   for m, v in res.items()})
+        seg["status"] = summary["status"] = reason or "done"
+        if reason == "paused":
+            summary["paused"] = {"env_steps": env_steps, "stop_after_seconds": args.stop_after_seconds,
+                                 "next_epoch_s": epoch_s}
+        elif reason == "interrupted":
+            summary["interrupted"] = {"env_steps": env_steps, "signal": stop.signal}
+        else:
+            summary["final"] = {m: {"per_seed": v.tolist(), "mean": float(v.mean()), "std": float(v.std())}
+                                for m, v in res.items()}
+        if reason or args.checkpoint_every:  # a stop always leaves one; the end one lets a run be extended
+            save_checkpoint()
+        checkpoints.wait()
+        update_totals()
+        if reason:
+            print(f"{reason} at {env_steps:,}/{plan['total_env_steps']:,} env steps ({done}/{args.num_evals} epochs): "
+                  f"checkpoint written; continue with: python hcrl.py --resume {run_dir}", flush=True)
+            if reason == "paused" and done == first_epoch:  # a driver that resumes with this budget would loop
+                print(f"note: no epoch fitted in --stop-after-seconds {args.stop_after_seconds:g} (start-up and "
+                      f"compile {time.time() - start:.0f}s, an epoch {epoch_s or float('nan'):.0f}s); "
+                      f"a larger budget is needed to make progress", file=sys.stderr, flush=True)
+            return summary
         if args.save_model:
             for i, seed in enumerate(seeds):
                 save_params(os.path.join(run_dir, f"model_seed{seed}.msgpack"),
                             jax.tree.map(lambda x: x[i], ts.params))
-        print(f"done: {env_steps:,} env steps per seed in {fmt_time(total_s)} (compile {compile_s:.1f}s), "
-              f"steady {summary['steady_sps'] or float('nan'):,.0f} sps, "
+        print(f"done: {env_steps:,} env steps per seed in {fmt_time(summary['wall_s'])} "
+              f"(compile {summary['compile_s']:.1f}s), steady {summary['steady_sps'] or float('nan'):,.0f} sps, "
               f"{fmt_success(res)}; {run_dir}", flush=True)
         return summary
+    except KeyboardInterrupt:  # a second signal: the newest checkpoint is where a resume starts
+        seg["status"] = summary["status"] = "interrupted"
+        summary["interrupted"] = {"env_steps": env_steps, "signal": stop.signal, "at_once": True}
+        raise
     finally:
         summary["run_dir"] = run_dir
         write_summary()
         logger.close()
+        stop.restore()
+
+
+PAUSED_EXIT = 75  # EX_TEMPFAIL of sysexits.h, "try again later": here, with --resume
+
+
+def exit_code(summary: Dict[str, Any]) -> int:
+    """0 done (or eval_only); 75 paused; 128 + the signal's number when interrupted (130 for
+    SIGINT, 143 for SIGTERM: what a shell reports for a command the signal killed). Bad flags,
+    bad checkpoints and NaN exit with 2, a crash with Python's 1."""
+    if summary["status"] == "paused":
+        return PAUSED_EXIT
+    if summary["status"] == "interrupted":
+        return 128 + signal.Signals[summary["interrupted"]["signal"]].value
+    return 0
+
+
+def parse_args(argv=None) -> Args:
+    """The command line. With --resume, the flags left out take the run's values (a second
+    parse over the run's flags), so main tells a flag given differently from one left out;
+    --stop-after-seconds is this command's budget, never the run's."""
+    args = tyro.cli(Args, args=argv)
+    if args.resume:
+        run = read_checkpoint(newest_checkpoint(args.resume), arrays=False).manifest["flags"]
+        args = tyro.cli(Args, args=argv, default=Args(**{**run, "resume": args.resume, "stop_after_seconds": None}))
+    return args
 
 
 if __name__ == "__main__":
     try:
-        main(tyro.cli(Args))
+        sys.exit(exit_code(main(parse_args())))
     except (ValueError, FloatingPointError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:  # a second SIGINT/SIGTERM: summary.json is written; wait for nothing
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)

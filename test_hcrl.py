@@ -9,8 +9,12 @@ import dataclasses
 import json
 import math
 import os
+import re
+import shutil
+import signal
 import subprocess
 import sys
+import time
 
 # two CPU devices, for the data-parallel tests (set before jax starts; one-device code uses devices()[0])
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
@@ -39,7 +43,8 @@ ENERGIES = ["norm", "l2", "dot", "cos"]
 TINY = ["--env", "point_mass", "--num-envs", "4", "--episode-length", "10", "--batch-size", "12",
         "--unroll-length", "5", "--min-replay-size", "10", "--max-replay-size", "40",
         "--num-eval-envs", "4", "--hidden-dim", "16", "--intermediate-dim", "8", "--repr-dim", "4",
-        "--total-env-steps", "400", "--num-evals", "2"]
+        "--total-env-steps", "400", "--num-evals", "2",
+        "--progress-every", "0"]  # the progress callback keeps an epoch out of the compile cache
 TINY_TD = [a for i, a in enumerate(TINY)  # the baselines refuse the contrastive dims
            if not {a, TINY[i - 1]} & {"--intermediate-dim", "--repr-dim"}]
 fast = settings(max_examples=25, deadline=None)
@@ -991,6 +996,215 @@ def test_point_mass_learns(tmp_path):
                                "--total-env-steps", "50000", "--num-evals", "4", "--num-eval-envs", "64",
                                "--logdir", str(tmp_path)]))
     assert summary["final"][hcrl.HEADLINE]["mean"] >= 0.6, summary["final"]
+
+
+# ---------------------------------------------------------------------------------------
+# Checkpoints, resume, interruption
+# ---------------------------------------------------------------------------------------
+# TINY's 400 env steps are 2 epochs of 9 training steps, and 760 are 4 epochs of the same 9, so
+# two epochs, a stop and a resume to 760 must give the four straight epochs bit for bit
+FOUR = ["--total-env-steps", "760", "--num-evals", "4"]
+RESUMABLE = {"hcrl": [], "crl": ["--algo", "crl"], "td3": ["--algo", "td3"], "two_seeds": ["--num-seeds", "2"],
+             "two_devices": ["--num-devices", "2", "--global-negatives"]}
+
+
+def resumable_run(logdir, *argv):
+    """hcrl.main through parse_args, as the CLI runs it (a resume's left-out flags are the
+    run's): the summary and the CSV rows."""
+    if "--resume" not in argv:
+        argv = (*(TINY_TD if any(a in hcrl.BASELINES for a in argv) else TINY), "--logdir", str(logdir), *argv)
+    summary = hcrl.main(hcrl.parse_args(list(argv)))
+    path = os.path.join(summary["run_dir"], "progress.csv")
+    return summary, list(csv.DictReader(open(path))) if os.path.exists(path) else []
+
+
+def assert_same_run(a, b):
+    """Bit for bit: every leaf of the final checkpoint (parameters, Adam states, log-alpha,
+    targets, the replay with its ring position and episode ids, env states, key) and every CSV
+    value but the timings, each (env step, seed) row once."""
+    leaves = [hcrl.read_checkpoint(hcrl.newest_checkpoint(s["run_dir"])).leaves for s, _ in (a, b)]
+    assert len(leaves[0]) == len(leaves[1])
+    for x, y in zip(*leaves):
+        np.testing.assert_array_equal(x, y)
+    untimed = [[{k: v for k, v in r.items() if k not in ("sps", "elapsed_s")} for r in rows] for _, rows in (a, b)]
+    assert untimed[0] == untimed[1]
+    assert len(untimed[0]) == len({(r["env_steps"], r["seed"]) for r in untimed[0]})
+    assert a[0]["evals"] == b[0]["evals"]
+
+
+def folder_bytes(folder):
+    return {os.path.relpath(os.path.join(d, n), folder): open(os.path.join(d, n), "rb").read()
+            for d, _, names in os.walk(folder) for n in names}
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """Each config's four epochs in one go, run once for every comparison that needs it."""
+    runs = {}
+
+    def get(name):
+        if name not in runs:
+            runs[name] = resumable_run(tmp_path_factory.mktemp(name), *RESUMABLE[name], *FOUR)
+        return runs[name]
+    return get
+
+
+@pytest.mark.parametrize("name", RESUMABLE)
+def test_stop_and_resume_gives_the_straight_run_bit_for_bit(straight, tmp_path, name):
+    """Two epochs, a stop, and a resume with a larger --total-env-steps for two more: the four
+    straight epochs' state and rows exactly, and one summary of the whole run."""
+    first, _ = resumable_run(tmp_path, *RESUMABLE[name])
+    assert first["status"] == "done" and first["env_steps"] == 400
+    resumed = resumable_run(None, "--resume", first["run_dir"], "--total-env-steps", "760")
+    assert_same_run(straight(name), resumed)
+    s = json.load(open(os.path.join(first["run_dir"], "summary.json")))
+    assert s["status"] == "done" and s["env_steps"] == 760 and s["config"]["num_evals"] == 4
+    assert [e["env_steps"] for e in s["evals"]] == [220, 400, 580, 760]
+    assert [(g["from_env_steps"], g["env_steps"], g["status"]) for g in s["segments"]] == [
+        (0, 400, "done"), (400, 760, "done")]
+    for k in ("compile_s", "train_s", "wall_s"):
+        assert s[k] == pytest.approx(sum(g[k] for g in s["segments"])) and s["segments"][1][k] > 0
+    assert s["final"][hcrl.HEADLINE]["per_seed"] == s["evals"][-1][hcrl.HEADLINE]
+
+
+def test_a_run_killed_after_its_checkpoint_resumes_without_duplicate_rows(straight, tmp_path):
+    """--checkpoint-every 2 --keep-checkpoints 2 keeps the epoch-2 checkpoint beside the last one.
+    Without the last, as if the run had been killed after logging epoch 4, a resume runs epochs 3
+    and 4 again: the CSV is cut back to the checkpoint's rows, and the run is the straight one."""
+    run, _ = resumable_run(tmp_path, *FOUR, "--checkpoint-every", "2", "--keep-checkpoints", "2")
+    folder = os.path.join(run["run_dir"], "checkpoints")
+    names = ["step_000000000400.npz", "step_000000000760.npz"]
+    assert sorted(os.listdir(folder)) == names
+    os.remove(os.path.join(folder, names[1]))
+    resumed = resumable_run(None, "--resume", run["run_dir"])
+    assert_same_run(straight("hcrl"), resumed)
+    assert [g["status"] for g in resumed[0]["segments"]] == ["killed", "done"] and len(resumed[0]["evals"]) == 4
+    assert sorted(os.listdir(folder)) == names
+
+
+def test_stop_after_seconds_pauses_and_the_run_resumes_exactly(straight, tmp_path, capsys, monkeypatch):
+    """A budget already spent pauses before the first epoch: a checkpoint, status paused, exit
+    code 75. The resume runs the rest with in-epoch progress lines (after every 3rd training
+    step), which change no number."""
+    paused, rows = resumable_run(tmp_path, *FOUR, "--stop-after-seconds", "0.001")
+    on_disk = json.load(open(os.path.join(paused["run_dir"], "summary.json")))
+    assert on_disk["status"] == "paused" and on_disk["env_steps"] == 40 and not rows
+    assert hcrl.exit_code(on_disk) == hcrl.PAUSED_EXIT == 75 and on_disk["checkpoint"]["env_steps"] == 40
+    monkeypatch.setattr(hcrl, "PROGRESS_SECONDS", 0.0)
+    capsys.readouterr()
+    resumed = resumable_run(None, "--resume", paused["run_dir"], "--progress-every", "3")
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  epoch")]
+    assert len(lines) == 4 * 3 and lines[0].startswith("  epoch 1/4: training step 3/9 | 100/760 env steps | ")
+    assert resumed[0]["status"] == "done" and hcrl.exit_code(resumed[0]) == 0
+    assert_same_run(straight("hcrl"), resumed)
+    # the budget decides before each epoch from the last epoch's time
+    stop = hcrl.Stop(10.0, time.time() - 9.0)
+    assert stop.reason(2.0) == "paused" and stop.reason(0.5) is None and hcrl.Stop(None, 0.0).reason(1e9) is None
+
+
+def cli_until(tmp_path, prefix, signals):
+    """hcrl.py in a subprocess (the compile cache of this suite), sent `signals` SIGINTs 0.2 s
+    apart once a line starting with `prefix` is out: (return code, stdout, run folder)."""
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir,
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "hcrl.py"), *TINY, *FOUR, "--logdir", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=HERE, env=env)
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if line.startswith(prefix):
+            for i in range(signals):
+                time.sleep(0.2 if i else 0)
+                proc.send_signal(signal.SIGINT)
+            break
+    out = "".join(seen) + proc.communicate(timeout=120)[0]
+    (run,) = os.listdir(tmp_path)
+    return proc.returncode, out, str(tmp_path / run)
+
+
+def test_sigint_finishes_the_epoch_checkpoints_and_the_run_resumes_exactly(straight, tmp_path):
+    code, out, run_dir = cli_until(tmp_path, "[point_mass hcrl] step 220/760", 1)
+    assert code == 130, out
+    s = json.load(open(os.path.join(run_dir, "summary.json")))
+    assert s["status"] == "interrupted" and s["interrupted"]["signal"] == "SIGINT", out
+    assert 220 <= s["env_steps"] < 760 and s["checkpoint"]["env_steps"] == s["env_steps"]
+    assert_same_run(straight("hcrl"), resumable_run(None, "--resume", run_dir))
+
+
+def test_a_second_sigint_exits_at_once(tmp_path):
+    """Two Ctrl-C during the epoch's compile: the run leaves without waiting for the compile,
+    exit code 130, summary.json saying interrupted."""
+    code, out, run_dir = cli_until(tmp_path, "prefill:", 2)
+    assert code == 130 and "compiled the training epoch" not in out, out
+    s = json.load(open(os.path.join(run_dir, "summary.json")))
+    assert s["status"] == "interrupted" and s["interrupted"]["at_once"]
+
+
+def test_a_bad_checkpoint_is_refused_by_name_and_the_folder_is_left_as_it_was(straight, tmp_path):
+    good, crl = (straight(name)[0]["run_dir"] for name in ("hcrl", "crl"))
+
+    def rewrite(path, edit):  # the checkpoint again, its manifest (and leaves) edited
+        ck = hcrl.read_checkpoint(path)
+        edit(ck.manifest, ck.leaves)
+        hcrl.write_checkpoint(path, ck.leaves, json.dumps(ck.manifest))
+
+    def smaller_first_leaf(manifest, leaves):  # as a version whose networks differ would write
+        leaves[0] = leaves[0][..., :1]
+        manifest["leaves"][0][1] = list(leaves[0].shape)
+
+    cases = {
+        "missing": (os.remove, "no checkpoint in .*checkpoints"),
+        "truncated": (lambda p: open(p, "r+b").truncate(os.path.getsize(p) // 2),
+                      "{path} is not a readable checkpoint .*truncated"),
+        "foreign": (lambda p: np.savez(open(p, "wb"), x=np.zeros(3)), "{path} is not an hcrl.py checkpoint"),
+        "format": (lambda p: rewrite(p, lambda m, _: m.update(format=0)),
+                   "{path} is checkpoint format 0; this hcrl.py reads format 1"),
+        "version": (lambda p: rewrite(p, smaller_first_leaf), "{path} holds a state that this hcrl.py does not build"),
+        "another run": (lambda p: shutil.copy(hcrl.newest_checkpoint(crl), p), "progress.csv .* is not the log that {path}"),
+    }
+    for name, (damage, why) in cases.items():
+        folder = str(tmp_path / name.replace(" ", "_"))
+        shutil.copytree(good, folder)
+        path = hcrl.newest_checkpoint(folder)
+        damage(path)
+        before = folder_bytes(folder)
+        with pytest.raises(ValueError, match=why.format(path=re.escape(path))) as e:
+            hcrl.main(hcrl.parse_args(["--resume", folder, "--total-env-steps", "1000"]))
+        assert "\n" not in str(e.value) and folder_bytes(folder) == before, name
+
+
+def test_resume_keeps_the_runs_flags_and_names_a_conflicting_one(straight):
+    """A flag given at resume that differs from the run's is an error naming it; one given with
+    the run's value is none (here the run is complete, so the plan refuses it instead)."""
+    run_dir = straight("hcrl")[0]["run_dir"]
+    before = folder_bytes(run_dir)
+    for argv, why in [(["--num-envs", "8"], "--num-envs 8 conflicts with the run's --num-envs 4 "),
+                      (["--algo", "crl"], "--algo crl conflicts with the run's --algo hcrl "),
+                      (["--energy", "dot"], "--energy dot conflicts"),
+                      (["--num-envs", "4"], "--total-env-steps 760: the run in .* has taken 760 env steps"),
+                      ([], "pass a larger --total-env-steps to extend it")]:
+        with pytest.raises(ValueError, match=why):
+            hcrl.main(hcrl.parse_args(["--resume", run_dir, *argv]))
+    assert folder_bytes(run_dir) == before
+
+
+@pytest.mark.parametrize("argv,need", [(["--max-replay-size", "10000000000"], "the replay buffer needs 1.4 TB"),
+                                       (["--num-envs", "400000000"], "the replay buffer needs 576.0 GB")])
+def test_memory_guard_refuses_a_state_larger_than_the_free_memory(tmp_path, argv, need):
+    """Before anything is allocated: the estimate (rows x envs x (obs, action, episode id)
+    floats) and the flags that set it; no run folder is made."""
+    with pytest.raises(ValueError, match=rf"--max-replay-size \d+ x --num-envs \d+ x --num-seeds 1: {need} "):
+        hcrl.main(parse([*TINY, "--logdir", str(tmp_path), *argv]))
+    assert not os.listdir(tmp_path)
+
+
+@pytest.mark.parametrize("argv,flag", [(["--checkpoint-every", "-1"], "--checkpoint-every -1 must be >= 0"),
+                                       (["--keep-checkpoints", "0"], "--keep-checkpoints 0 must be at least 1"),
+                                       (["--stop-after-seconds", "0"], "--stop-after-seconds 0.0 must be positive"),
+                                       (["--progress-every", "-2"], "--progress-every -2 must be >= 0")])
+def test_bad_checkpoint_and_progress_flags_name_the_flag(tmp_path, argv, flag):
+    with pytest.raises(ValueError, match=flag):
+        hcrl.main(parse([*TINY, "--logdir", str(tmp_path), *argv]))
 
 
 # ---------------------------------------------------------------------------------------
