@@ -5,6 +5,11 @@
 #   STAGE=headline  the README's command, `python hcrl.py --env ant --energy norm`, with 3 seeds
 #                   (the paper config: 256 envs, 10M env steps, brax spring under --backend auto)
 #   STAGE=crl       the same with --algo crl (the one-stage baseline beside it)
+#   STAGE=chunked   one seed of the README's command run in chunks (--stop-after-seconds CHUNK, then
+#                   --resume until it exits with something other than 75, "paused"), then the same
+#                   seed unsplit: chunked_* and unsplit_* {progress.csv,summary.json}, chunked.log.
+#                   Both at --total-env-steps 4000000, since a 10M-step run (about 5 min on an H100)
+#                   does not fit twice in one call; the stage keeps within 580 s (CHUNK default 100)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
 OUT=${OUT:-out}; mkdir -p "$OUT/runs"
@@ -19,10 +24,33 @@ run() {  # run NAME ARGS...: one training run, its files copied to $OUT/NAME_{pr
   [ -n "$dir" ] && cp "$dir/summary.json" "$OUT/${name}_summary.json" 2>/dev/null
   rm -rf "$OUT/runs/$name"
 }
+chunked() {  # chunked NAME SECONDS ARGS...: a run in chunks of SECONDS (0: one piece, no log kept)
+  local name=$1 secs=$2; shift 2
+  local log=$OUT/${name}.log; [ "$secs" = 0 ] && log=/dev/null
+  local left=$((580 - SECONDS + STAGE_START)) stop=""; [ "$secs" = 0 ] || stop="--stop-after-seconds $secs"
+  [ $left -gt 30 ] || { echo "$name: skipped, ${left}s left"; return; }
+  echo "RUN $name $(date +%T): python3 hcrl.py $* $stop (${left}s left)"
+  timeout $left python3 hcrl.py --logdir "$OUT/runs/$name" "$@" $stop 2>&1 | tee "$log" | grep -v "^  epoch"
+  local code=${PIPESTATUS[0]} chunks=1 dir; dir=$(ls -d "$OUT/runs/$name"/*/ 2>/dev/null | head -1)
+  while [ "$code" = 75 ] && [ $chunks -lt 8 ]; do  # 75: paused, a checkpoint to go on from
+    chunks=$((chunks + 1)); left=$((580 - SECONDS + STAGE_START))
+    [ $left -gt 30 ] || break
+    echo "CHUNK $chunks $(date +%T): python3 hcrl.py --resume $dir $stop (${left}s left)"
+    timeout $left python3 hcrl.py --resume "$dir" $stop 2>&1 | tee -a "$log" | grep -v "^  epoch"
+    code=${PIPESTATUS[0]}
+  done
+  echo "$name: $chunks process(es), exit code $code"
+  [ -n "$dir" ] && cp "$dir/progress.csv" "$OUT/${name}_progress.csv" 2>/dev/null
+  [ -n "$dir" ] && cp "$dir/summary.json" "$OUT/${name}_summary.json" 2>/dev/null
+  rm -rf "$OUT/runs/$name"
+}
 for stage in ${STAGE:-headline}; do
 case $stage in
 headline) run headline_hcrl_ant_3seeds --env ant --energy norm --num-seeds 3 ;;
 crl) run headline_crl_ant_3seeds --env ant --energy norm --num-seeds 3 --algo crl ;;
+chunked) STAGE_START=$SECONDS
+  chunked chunked "${CHUNK:-100}" --env ant --energy norm --seed 1 --total-env-steps 4000000
+  chunked unsplit 0 --env ant --energy norm --seed 1 --total-env-steps 4000000 ;;
 *) echo "unknown stage $stage"; exit 2 ;;
 esac
 done
