@@ -198,13 +198,27 @@ class GoalEnv(Env):
         return self.state_dim + len(self.goal_indices)
 
 
+@contextlib.contextmanager
+def _mujoco_warnings_dropped(prefix: str):
+    """MuJoCo's warnings that start with `prefix` are dropped, any other is printed as MuJoCo
+    prints it. (brax's half_cheetah.xml uses settotalmass, which MuJoCo 4 calls deprecated: a
+    user can do nothing about it, and the model it compiles is the one JaxGCRL trained on.)"""
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda msg: None if msg.startswith(prefix) else print(f"WARNING: {msg}"))
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
 class PhysicsGoalEnv(GoalEnv, PipelineEnv):
     """A GoalEnv whose physics is a brax pipeline (MJX by default) built from MJCF."""
 
     def __init__(self, xml: str, backend: str, n_frames: int, opt: Dict | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"--backend {backend!r}: choose one of {BACKENDS}")
-        sys = mjcf.loads(xml)  # brax's loader fuses joint-less bodies, as JaxGCRL's models are
+        with _mujoco_warnings_dropped("compiler attribute 'settotalmass' is deprecated"):
+            sys = mjcf.loads(xml)  # brax's loader fuses joint-less bodies, as JaxGCRL's models are
         if opt:
             sys = sys.tree_replace(opt)
         PipelineEnv.__init__(self, sys, backend=backend, n_frames=n_frames)

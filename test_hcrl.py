@@ -978,8 +978,9 @@ def test_backend_auto_is_the_physics_of_jaxgcrls_runs():
 
 
 def test_importing_prints_nothing_a_user_cannot_use():
-    """MuJoCo's "Failed to import warp" lines and brax's maintenance warning are dropped."""
-    out = subprocess.run([sys.executable, "-c", "import hcrl, envs; envs.make_env('ant')"],
+    """MuJoCo's "Failed to import warp" lines, brax's maintenance warning and MuJoCo's deprecation
+    of the settotalmass that brax's cheetah model uses are dropped."""
+    out = subprocess.run([sys.executable, "-c", "import hcrl, envs; envs.make_env('ant'); envs.make_env('cheetah')"],
                          capture_output=True, text=True, cwd=HERE)
     assert out.returncode == 0 and out.stdout == "" and "warp" not in out.stderr and "Warning" not in out.stderr, out
 
