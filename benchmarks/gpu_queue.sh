@@ -9,7 +9,8 @@
 #                   --resume until it exits with something other than 75, "paused"), then the same
 #                   seed unsplit: chunked_* and unsplit_* {progress.csv,summary.json}, chunked.log.
 #                   Both at --total-env-steps 4000000, since a 10M-step run (about 5 min on an H100)
-#                   does not fit twice in one call; the stage keeps within 580 s (CHUNK default 100)
+#                   does not fit twice in one call; the stage keeps within 580 s (CHUNK default 100;
+#                   STEPS and EVALS set --total-env-steps and --num-evals of both runs)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
 OUT=${OUT:-out}; mkdir -p "$OUT/runs"
@@ -49,8 +50,8 @@ case $stage in
 headline) run headline_hcrl_ant_3seeds --env ant --energy norm --num-seeds 3 ;;
 crl) run headline_crl_ant_3seeds --env ant --energy norm --num-seeds 3 --algo crl ;;
 chunked) STAGE_START=$SECONDS
-  chunked chunked "${CHUNK:-100}" --env ant --energy norm --seed 1 --total-env-steps 4000000
-  chunked unsplit 0 --env ant --energy norm --seed 1 --total-env-steps 4000000 ;;
+  chunked chunked "${CHUNK:-100}" --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-4000000} --num-evals ${EVALS:-20}
+  chunked unsplit 0 --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-4000000} --num-evals ${EVALS:-20} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
 esac
 done
