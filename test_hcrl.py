@@ -6,6 +6,7 @@ gradients that must vanish are checked to be exactly zero, those that must flow 
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -171,6 +172,13 @@ def test_norm_energy_is_max_on_identical_inputs(xy):
 # Gradient flow: stage 2 into psi1, the ablations, actor and stage 1 isolation
 # ---------------------------------------------------------------------------------------
 def nets_and_batch(argv=()):
+    """Validated TINY args with argv, the point mass's train functions, an initial state and a
+    random batch; memoised (all of it is immutable), since building and initialising is slow."""
+    return _nets_and_batch(tuple(argv))
+
+
+@functools.lru_cache(maxsize=None)
+def _nets_and_batch(argv):
     env = envs.make_env("point_mass")
     args = hcrl.validate(parse([*TINY, *argv]), env)  # energy auto: point_mass's norm
     train = hcrl.make_train(args, env)
@@ -233,9 +241,9 @@ def test_each_stage_objective_is_its_equation(variant, loss_fn, flags, loss):
     right encoders, inputs and goals, against the float64 reference."""
     if variant == "fixed" and loss == "infonce_bwd":
         pytest.skip("refused by validate (test_bad_input_names_the_flag)")
+    args, train, ts, b = nets_and_batch(flags)  # the networks do not depend on the loss or energy
     for energy in ENERGIES:
-        args, train, ts, b = nets_and_batch([*flags, "--contrastive-loss", loss, "--energy", energy,
-                                             "--logsumexp-penalty", "0.37"])
+        args = dataclasses.replace(args, contrastive_loss=loss, energy=energy, logsumexp_penalty=0.37)
         got, _ = loss_fn(ts.params["critic"], train.nets, args, b)
         x, y = reference_logits(variant, ts.params["critic"], b)
         L = naive_energy(energy, x, y)
@@ -347,8 +355,9 @@ def np_score(algo, energy, critic, s, a, g):
 def test_actor_loss_is_eq13_and_climbs_the_score(algo):
     """Eq. (13): mean_i [alpha log pi(a'_i|s_i, g_i) - f(phi1(psi1(s_i, a'_i)), phi2(g_i))] against
     the float64 reference, every energy; and a small step down its gradient raises the score."""
+    args, train, ts, b = nets_and_batch(["--algo", algo])
     for energy in ENERGIES:
-        args, train, ts, b = nets_and_batch(["--algo", algo, "--energy", energy])
+        args = dataclasses.replace(args, energy=energy)
         actor, critic, key = ts.params["actor"], ts.params["critic"], jax.random.PRNGKey(3)
         loss, log_prob = hcrl.actor_loss(actor, critic, jnp.asarray(0.3), train.nets, args, b.s, b.g, key)
         obs = jnp.concatenate([b.s, b.g], -1)
