@@ -11,6 +11,11 @@
 #                   Both at --total-env-steps 4000000, since a 10M-step run (about 5 min on an H100)
 #                   does not fit twice in one call; the stage keeps within 580 s (CHUNK default 100;
 #                   STEPS and EVALS set --total-env-steps and --num-evals of both runs)
+#   STAGE=reproduce the next rows of the paper's figures that are not done (benchmarks/reproduce.py run):
+#                   within BUDGET seconds (default 560), one ROW.tar.gz per row in $OUT, which
+#                   `python benchmarks/reproduce.py ingest FETCHED_DIR` brings into the repo; ROWS picks
+#                   rows (globs over row ids or figures), GPUS how many at once (default 0: one per GPU),
+#                   REPRO_ARGS more flags of `run` (--no-new-rows for the last call on a machine, --dry-run)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
 OUT=${OUT:-out}; mkdir -p "$OUT/runs"
@@ -52,6 +57,8 @@ crl) run headline_crl_ant_3seeds --env ant --energy norm --num-seeds 3 --algo cr
 chunked) STAGE_START=$SECONDS
   chunked chunked "${CHUNK:-100}" --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-4000000} --num-evals ${EVALS:-20}
   chunked unsplit 0 --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-4000000} --num-evals ${EVALS:-20} ;;
+reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
+  --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
 esac
 done
