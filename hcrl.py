@@ -1822,7 +1822,7 @@ def main(args: Args) -> Dict[str, Any]:
                   f"checkpoint written; continue with: python hcrl.py --resume {run_dir}", flush=True)
             if reason == "paused" and done == first_epoch:  # a driver that resumes with this budget would loop
                 print(f"note: no epoch fitted in --stop-after-seconds {args.stop_after_seconds:g} (start-up and "
-                      f"compile {time.time() - start:.0f}s, an epoch {epoch_s or float('nan'):.0f}s); "
+                      f"compile {time.time() - start:.0f}s" + (f", an epoch {epoch_s:.0f}s" if epoch_s else "") + "); "
                       f"a larger budget is needed to make progress", file=sys.stderr, flush=True)
             return summary
         if args.save_model:
