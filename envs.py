@@ -256,8 +256,7 @@ class PointMass(GoalEnv):
     episode_length = 50
     energy = "norm"
     dt = 0.1
-    backend = "analytic"
-    default_backend = "analytic"
+    backend = default_backend = "analytic"
 
     def __init__(self, backend: str = "analytic"):
         if backend not in ("analytic", "mjx"):

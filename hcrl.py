@@ -205,7 +205,7 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     args = dataclasses.replace(args, episode_length=ep_len)
     errors = []
     # BASELINE sac/td3: refuse flags the chosen algo never reads, then fill the unset ones
-    flag = lambda name: "--" + name.replace("_", "-")  # noqa: E731
+    flag = cli_flag
     defaults = ALGO_DEFAULTS[args.algo]
     for name in ("tau", "policy_delay", "exploration_noise", "smoothing_noise", "noise_clip", "her_ratio"):
         if getattr(args, name) is not None and name not in defaults:
