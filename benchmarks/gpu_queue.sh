@@ -11,6 +11,10 @@
 #                   Both at --total-env-steps 4000000, since a 10M-step run (about 5 min on an H100)
 #                   does not fit twice in one call; the stage keeps within 580 s (CHUNK default 100;
 #                   STEPS and EVALS set --total-env-steps and --num-evals of both runs)
+#   STAGE=overhead  what watching and saving cost: one seed of the README's command at STEPS (default
+#                   1000000) three times, as is (a progress line every training step, a checkpoint
+#                   at every evaluation), with --progress-every 0, and with --checkpoint-every 0:
+#                   overhead_{default,noprogress,nockpt}_{progress.csv,summary.json}
 #   STAGE=reproduce the next rows of the paper's figures that are not done (benchmarks/reproduce.py run):
 #                   within BUDGET seconds (default 560), one ROW.tar.gz per row in $OUT, which
 #                   `python benchmarks/reproduce.py ingest FETCHED_DIR` brings into the repo; ROWS picks
@@ -57,6 +61,10 @@ crl) run headline_crl_ant_3seeds --env ant --energy norm --num-seeds 3 --algo cr
 chunked) STAGE_START=$SECONDS
   chunked chunked "${CHUNK:-100}" --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-4000000} --num-evals ${EVALS:-20}
   chunked unsplit 0 --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-4000000} --num-evals ${EVALS:-20} ;;
+overhead) for v in "default" "noprogress --progress-every 0" "nockpt --checkpoint-every 0"; do
+    set -- $v; name=$1; shift
+    run "overhead_$name" --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-1000000} --num-evals 5 "$@"
+  done ;;
 reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
   --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
