@@ -15,11 +15,16 @@
 #                   1000000) three times, as is (a progress line every training step, a checkpoint
 #                   at every evaluation), with --progress-every 0, and with --checkpoint-every 0:
 #                   overhead_{default,noprogress,nockpt}_{progress.csv,summary.json}
-#   STAGE=reproduce the next rows of the paper's figures that are not done (benchmarks/reproduce.py run):
-#                   within BUDGET seconds (default 560), one ROW.tar.gz per row in $OUT, which
-#                   `python benchmarks/reproduce.py ingest FETCHED_DIR` brings into the repo; ROWS picks
-#                   rows (globs over row ids or figures), GPUS how many at once (default 0: one per GPU),
-#                   REPRO_ARGS more flags of `run` (--no-new-rows for the last call on a machine, --dry-run)
+#   STAGE=reproduce the next seed groups of the paper's rows that are not done (benchmarks/reproduce.py
+#                   run): each group is one `hcrl.py ROW_FLAGS --seed S --num-seeds K` sized to fit one
+#                   call (ant__hcrl: seeds 1-3, then 4-5; `reproduce.py list` shows every row's groups),
+#                   started only where its estimate fits what is left of BUDGET seconds (default 560),
+#                   one ROW__seeds_S-E.tar.gz per group in $OUT, which `python benchmarks/reproduce.py
+#                   ingest FETCHED_DIR` brings into the repo. ROWS picks rows (globs over row ids or
+#                   figures), GPUS how many groups at once (default 0: one per GPU), GROUP_SIZE the seeds
+#                   per group of every row (default: each row's estimate), REPRO_ARGS more flags of `run`
+#                   (--no-new-rows for the last call on a machine, --multi-call for the rows whose one
+#                   seed takes more than a call, --dry-run)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
 OUT=${OUT:-out}; mkdir -p "$OUT/runs"
@@ -66,7 +71,7 @@ overhead) for v in "default" "noprogress --progress-every 0" "nockpt --checkpoin
     run "overhead_$name" --env ant --energy norm --seed 1 --total-env-steps ${STEPS:-1000000} --num-evals 5 "$@"
   done ;;
 reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
-  --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${REPRO_ARGS:-} ;;
+  --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${GROUP_SIZE:+--group-size "$GROUP_SIZE"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
 esac
 done

@@ -1,6 +1,6 @@
 """Reproduce the paper's figures with the numbers it never printed: a table of experiments (figure,
-task, algorithm and flags, seeds), a runner that trains them on a GPU in chunks of one device call,
-and the commands that bring the results into the repo and draw and tabulate them.
+task, algorithm and flags, seeds), a runner that trains their seeds on a GPU in groups that each fit
+one device call, and the commands that bring the results into the repo and draw and tabulate them.
 
     python benchmarks/reproduce.py list                  # every row and its state
     python benchmarks/reproduce.py run --budget 560 --work /tmp/repro --out "$OUT"   # on the GPU
@@ -14,20 +14,34 @@ and the commands that bring the results into the repo and draw and tabulate them
 `pip install scikit-learn matplotlib`. `run`, `ingest`, `list` and `table` need only what hcrl.py
 needs.
 
-Results live in benchmarks/results/paper/ROW/ (progress.csv, summary.json, hcrl.log,
-harness.json, and for Figure 6 the kept models), one folder per row, named TASK__VARIANT (e.g.
-`ant__hcrl`). A row is one training run; a figure names the rows it draws, so one run serves
-every figure that needs it (`ant__hcrl` is the HCRL line of Figs. 4 and 7, the norm line of
-Fig. 8 and the 128 line of Fig. 5). The figures are written next to the results (fig4.png, ...).
+Results live in benchmarks/results/paper/ROW/seeds_S-E/ (progress.csv, summary.json, hcrl.log,
+harness.json, and for Figure 6 the kept models), one folder per seed group of a row, the row
+named TASK__VARIANT (e.g. `ant__hcrl`). A row is one experiment of 5 seeds (1 for Fig. 6); a
+figure names the rows it draws, so one row serves every figure that needs it (`ant__hcrl` is the
+HCRL line of Figs. 4 and 7, the norm line of Fig. 8 and the 128 line of Fig. 5). The figures are
+written next to the results (fig4.png, ...).
 
-How a GPU call works. `run` trains the next rows that are not done, in table order (HCRL and CRL
-on the four ant tasks first), each as `python3 hcrl.py ROW_FLAGS --num-seeds 5 --logdir WORK/ROW`
-with `--stop-after-seconds` set so that it pauses (exit 75, a checkpoint written) before the
-budget runs out. A row that WORK holds paused goes on from its checkpoint (`--resume`). Whenever
-a run ends or pauses, its files are packed into OUT/ROW.tar.gz: one file per row, so that one
-call, which brings back at most 8 files, brings back up to 8 rows. Checkpoints (GBs at 5 seeds)
-stay in WORK and go once a row is done. With several GPUs, `--gpus 0` (every visible GPU)
-trains one row per GPU at once. One call, from the repo root, with the wheels that the device
+Seed groups. A 5-seed row of HCRL on ant takes about 10 minutes of an H100, more than one device
+call, and a paused run goes on only on the machine that holds its checkpoint (with its replay
+buffer: GBs, far too big to bring back). So each row's seeds are split into groups, each one run
+`python3 hcrl.py ROW_FLAGS --seed S --num-seeds K --logdir WORK/ROW/seeds_S-E` that fits one call:
+seeds 1-3 and 4-5 of ant__hcrl are the seeds 1-5 of one 5-seed run (hcrl.py keys seed s by
+PRNGKey(s) and its seeds share no state; REPRODUCTION.md, "How the rows run"). The group size
+is each row's estimate of what fits GROUP_TARGET_S (500 s) of a call, from the runs measured so
+far (the SEED GROUPS section below gives the model and its basis; `list` shows each row's groups
+and their estimates), or `--group-size K` for every row. A row is done when all its seeds are
+in groups that are done; `list`, `table` and `plot` merge the seeds of its groups, and its GPU
+time is that of all their processes.
+
+How a GPU call works. `run` trains the next seed groups that are not done, in table order (HCRL
+and CRL on the four ant tasks first), starting a group only where its estimate fits the time
+left, each with `--stop-after-seconds` set so that it pauses (exit 75, a checkpoint written)
+before the budget runs out should the estimate be short. A group that WORK holds paused goes on
+from its checkpoint (`--resume`): that fallback works only on the same warm machine. Whenever a
+run ends or pauses, its files are packed into OUT/ROW__seeds_S-E.tar.gz: one file per group,
+so that one call, which brings back at most 8 files, brings back up to 8 groups. Checkpoints
+stay in WORK and go once a group is done. With several GPUs, `--gpus 0` (every visible GPU)
+trains one group per GPU at once. One call, from the repo root, with the wheels that the device
 image lacks carried in `.whl/` (timeout 600 s: the budget of 560 leaves room for the install and
 for a run that must be stopped):
 
@@ -37,20 +51,26 @@ for a run that must be stopped):
 
 then, on this side, `python benchmarks/reproduce.py ingest FETCHED_DIR` and `list`.
 
-A paused row goes on only on the machine that holds its checkpoint, and a lent machine is given
-back soon after a call ends (about 30 s) and after 30 minutes in any case: make the next call at
-once, and ingest while it runs. A row whose checkpoint went with its machine starts over; the
-time of its earlier processes stays in its harness.json, marked lost. For the last call on a
-machine, `--no-new-rows` only finishes what WORK holds.
+A lent machine is given back soon after a call ends (about 30 s) and after 30 minutes in any
+case, so a group that paused is lost unless the next call follows at once: it then starts over,
+and the time of its earlier processes stays in its harness.json, marked lost. A row whose one
+seed is estimated at more than a call (cheetah, the pushers, the arms: 600-3500 s a seed) is not
+started unless `run --multi-call` is given: it then goes on over consecutive calls on one warm
+machine (the arms' 5 seeds need hours: more than a lent machine is held). For the last call on
+a machine, `--no-new-rows` only finishes what WORK holds.
 
-Expected cost per row on one H100, estimated, not measured (BENCHMARKS.md §9: 3 seeds of HCRL on
-ant trained at 85k env steps/s aggregate and took 7 min 48 s end to end, CRL 5 min 10 s): a
-5-seed 10M-step HCRL row on ant 8-11 min, so 1-2 calls (a second goes on with the next row);
-CRL and the TD baselines about 1 call; the mazes and ant_ball slower, by an unknown factor (their
-contacts cost more physics); the pushers about 3 calls (their physics alone runs at about 53k env
-steps/s at 1024 envs, BENCHMARKS.md §1c). The arms' physics alone runs at 3-7k env steps/s
-(§1c), so an arm row (50M env steps over its 5 seeds) needs about 2 hours of one GPU, more than
-a lent machine is held; their rows are in the table, last, for a machine held longer.
+Results from before seed groups: a row's folder may hold one run of all its seeds
+(benchmarks/results/paper/ROW/summary.json, ...). Done, it counts as one group of all the seeds;
+not done (ant__hcrl: a 5-seed run cut at 8.14M whose checkpoint went with its machine), nothing
+can go on from it, so it is kept for the record as lost: `list` and `table` show it apart, it
+counts in the row's GPU time only, and the row is trained in groups.
+
+A short run of any row (a pusher, an arm) shows that the harness trains it: `--table short` is
+the paper's rows at tiny sizes (4 envs, 20-step episodes, 2,000 env steps, two seeds in groups
+of one), on a CPU in minutes (an arm's MJX compile takes longest), into a folder of its own:
+
+    python benchmarks/reproduce.py --table short --results /tmp/short run --budget 1800 \
+        --rows pusher_easy__hcrl,arm_push_easy__hcrl --work /tmp/short_work --out /tmp/short_out
 """
 
 from __future__ import annotations
@@ -100,6 +120,7 @@ class Row:
     flags: Tuple[str, ...]  # hcrl.py flags, --num-seeds and --logdir aside
     seeds: int = 5
     keep_models_at: Tuple[int, ...] = ()  # Figure 6: the epochs after which the model is kept
+    group: Optional[int] = None  # seeds per run (a seed group); None: what estimate_s says fits a call
 
     @property
     def id(self) -> str:
@@ -108,6 +129,34 @@ class Row:
     @property
     def total(self) -> int:
         return int(flag_value(self.flags, "--total-env-steps", DEFAULT_TOTAL))
+
+    @property
+    def algo(self) -> str:
+        return flag_value(self.flags, "--algo", "hcrl")
+
+
+@dataclass(frozen=True)
+class Group:
+    """Seeds first..last of a row, trained as one run: `hcrl.py ROW_FLAGS --seed FIRST --num-seeds K`."""
+    row: Row
+    first: int
+    last: int
+
+    @property
+    def name(self) -> str:
+        return f"seeds_{self.first}-{self.last}"
+
+    @property
+    def id(self) -> str:  # the archive's name, less .tar.gz
+        return f"{self.row.id}__{self.name}"
+
+    @property
+    def seeds(self) -> int:
+        return self.last - self.first + 1
+
+    @property
+    def range(self) -> range:
+        return range(self.first, self.last + 1)
 
 
 @dataclass(frozen=True)
@@ -225,7 +274,7 @@ def tiny_table() -> Table:
     """point_mass rows that train in seconds on a CPU: the selftest runs the whole cycle on them."""
     tiny = ("--env", "point_mass", "--num-envs", "16", "--batch-size", "49", "--total-env-steps", "30000",
             "--num-evals", "3")
-    rows = (Row("point_mass", "hcrl", tiny + VARIANTS["hcrl"], seeds=2),
+    rows = (Row("point_mass", "hcrl", tiny + VARIANTS["hcrl"], seeds=3, group=2),  # two groups: 1-2, 3-3
             Row("point_mass", "crl", tiny + VARIANTS["crl"], seeds=2),
             Row("point_mass", "hcrl_tsne", tiny + VARIANTS["hcrl_tsne"], seeds=1, keep_models_at=(1, 2, 3)))
     figures = (Figure("fig4", "Figure 4 (tiny): HCRL against CRL on point_mass", "HCRL beats CRL.",
@@ -236,7 +285,124 @@ def tiny_table() -> Table:
     return Table("tiny", rows, figures, (20_000, 25_000, 30_000), earlier)
 
 
-TABLES = {"paper": paper_table, "tiny": tiny_table}
+# tiny sizes a 2-core CPU trains in about a minute on any task (benchmarks/every_task.py's), with
+# a few thousand env steps: `--table short` is the paper's table with these, so that a row of any
+# task (a pusher, an arm) can be run short, to show the harness runs it (README)
+SHORT = ("--num-envs", "4", "--num-eval-envs", "4", "--episode-length", "20", "--batch-size", "19",
+         "--unroll-length", "5", "--min-replay-size", "20", "--max-replay-size", "60", "--hidden-dim", "16",
+         "--total-env-steps", "2000", "--num-evals", "2")
+
+
+def short_table() -> Table:
+    """The paper's rows at SHORT's sizes, two seeds each in groups of one (the Fig. 6 row: one seed,
+    models kept after both epochs): a check that a row trains, on a CPU or a GPU, not a result."""
+    paper = paper_table()
+
+    def short(r: Row) -> Row:
+        flags = list(r.flags)
+        for name, value in zip(SHORT[::2], SHORT[1::2]):
+            flags = with_flag(flags, name, value)
+        keep = (1, 2) if r.keep_models_at else ()
+        return dataclasses.replace(r, flags=tuple(flags), seeds=min(r.seeds, 2), group=1, keep_models_at=keep)
+
+    return Table("short", tuple(short(r) for r in paper.rows), paper.figures, (1_000, 1_500, 2_000))
+
+
+TABLES = {"paper": paper_table, "tiny": tiny_table, "short": short_table}
+
+
+# =========================================================================================
+# SEED GROUPS: a row's seeds split into runs that each fit one device call
+# =========================================================================================
+# A row's seeds S..E run as `hcrl.py ROW_FLAGS --seed S --num-seeds K` (K = E - S + 1). hcrl.py
+# keys seed s with jax.random.PRNGKey(s), s in arange(--seed, --seed + --num-seeds), and its seeds
+# share no state: the one op across the seeds' vmap, env_step's pmax, only decides whether the
+# resets are computed at all, and each seed applies them to its own finished envs alone. So seeds
+# 1-3 and 4-5 as two runs are seeds 1-5 of one run (up to floating point: XLA may fuse a 2-seed
+# program differently from a 5-seed one, and GPU training is not bitwise reproducible anyway).
+# REPRODUCTION.md, "How the rows run", states it with the CPU check.
+#
+# How many seeds fit a call: hcrl.py's wall seconds for K seeds at 10.11M env steps, one H100,
+#     estimate_s = FIXED_S[algo] + K * (UPDATE_S[algo] + PHYSICS_S[task])
+# calibrated on HCRL and CRL on ant (brax spring), the only rows measured end to end:
+#   hcrl: 3 seeds 468 s (BENCHMARKS.md §9: 7 min 48 s); 5 seeds 589 s (the ant__hcrl run in
+#         benchmarks/results/paper, cut at 8.14M after 483.8 s: compile and prefill 50.6 s plus
+#         (483.8 - 50.6) x 10.11 / 8.14), so 60.5 s a seed beyond a fixed 287 s;
+#   crl:  3 seeds 310 s (§9). Its training is 0.54x HCRL's (§9: 158k against 85k env steps/s for 3
+#         seeds), so its cost per seed is taken as 0.54 x HCRL's 60.5 = 32.5 s, fixed 212 s;
+#   sac, sac_her, td3, td3_her: not measured on a GPU. Taken as HCRL's cost per update (two
+#         critics, their targets and the actor against two contrastive stages and the actor) at
+#         1.24x its updates per env step (999 updates per 50-step unroll of 256 envs, against
+#         HCRL's 62), and TD3 at 0.8x SAC (the actor every second update), HCRL's fixed part.
+# PHYSICS_S is each task's env-only time per seed: 10.11M training and 10.24M evaluation env
+# steps (20 evaluations x 256 episodes x 1000 steps, sampled and tanh(mean)) at its env-only
+# ceiling at 1024 envs (BENCHMARKS.md §1c, MJX-era figures; the ant family runs on brax spring,
+# taken as 2.6x its MJX ceiling, the ratio for ant in §7c). For ant, 21.5 s of its 60.5. The
+# mazes, ant_ball, the pushers, reacher, cheetah and the arms have never trained here on a GPU:
+# their group sizes are estimates of estimates, for the first calls to correct (--group-size).
+# a group's estimate at most this: `run --budget 560` less STARTUP_S is 540 s for hcrl.py, less 40 s
+# (about the 5% that machines of one kind differ by, BENCHMARKS.md §7b, and a late pause)
+GROUP_TARGET_S = 500.0
+SPRING_X = 2.6  # brax spring / MJX env-only ceiling, ant at 256 envs (BENCHMARKS.md §7c)
+CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.md §1c)
+    "ant": 363_745 * SPRING_X, "ant_ball": 263_565 * SPRING_X, "ant_u_maze": 94_876 * SPRING_X,
+    "ant_big_maze": 52_574 * SPRING_X, "simple_u_maze": 505_424, "reacher": 223_613, "cheetah": 39_005,
+    "pusher_easy": 53_537, "pusher_hard": 53_235, "arm_push_easy": 6_412, "arm_push_hard": 6_919}
+PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
+_HCRL_UPDATE = 60.5 - PHYSICS_S["ant"]
+FIXED_S = {"hcrl": 287.0, "crl": 212.0, "sac": 287.0, "sac_her": 287.0, "td3": 287.0, "td3_her": 287.0}
+UPDATE_S = {"hcrl": _HCRL_UPDATE, "crl": 32.5 - PHYSICS_S["ant"], "sac": 1.24 * _HCRL_UPDATE,
+            "sac_her": 1.24 * _HCRL_UPDATE, "td3": 0.8 * 1.24 * _HCRL_UPDATE, "td3_her": 0.8 * 1.24 * _HCRL_UPDATE}
+
+
+def estimate_s(row: Row, seeds: int) -> Optional[float]:
+    """hcrl.py's wall seconds for `seeds` seeds of the row on one H100 (see above); None where no
+    estimate applies (a row whose flags are not the paper's sizes, or a task not calibrated)."""
+    if row.task not in PHYSICS_S or row.algo not in FIXED_S or "--num-envs" in row.flags:
+        return None
+    per_seed = UPDATE_S[row.algo] + PHYSICS_S[row.task]
+    stages = max(1, len(row.keep_models_at))  # each stage of a kept-model row compiles again
+    return (FIXED_S[row.algo] + (stages - 1) * (STARTUP_S + 35.0) + seeds * per_seed) * row.total / DEFAULT_TOTAL
+
+
+def group_size(row: Row, override: Optional[int] = None) -> int:
+    """Seeds per group: --group-size, else the row's own, else the most whose estimate fits
+    GROUP_TARGET_S (at least one: a row whose one seed does not fit runs one seed per group,
+    each over several calls on one warm machine)."""
+    if override or row.group:
+        return max(1, min(row.seeds, override or row.group))
+    fits = [k for k in range(1, row.seeds + 1) if (estimate_s(row, k) or 0.0) <= GROUP_TARGET_S]
+    return max(fits, default=1)
+
+
+def split_seeds(seeds: Sequence[int], size: int) -> List[Tuple[int, int]]:
+    """Runs of consecutive seeds, each cut into as few groups of at most `size` as it needs, as
+    even as they go, the larger first: 1-5 at 4 -> (1, 3), (4, 5); at 2 -> 1-2, 3-4, 5-5."""
+    runs: List[List[int]] = []
+    for s in sorted(seeds):
+        if runs and runs[-1][-1] == s - 1:
+            runs[-1].append(s)
+        else:
+            runs.append([s])
+    out: List[Tuple[int, int]] = []
+    for run in runs:
+        n = math.ceil(len(run) / size)
+        sizes = [len(run) // n + (k < len(run) % n) for k in range(n)]
+        at = 0
+        for k in sizes:
+            out.append((run[at], run[at + k - 1]))
+            at += k
+    return out
+
+
+def plan_text(row: Row, override: Optional[int] = None) -> str:
+    """"3+2 (468+408 s)", "5 x 1 (706 s each)": the groups a row splits into, their estimates."""
+    sizes = [b - a + 1 for a, b in split_seeds(range(1, row.seeds + 1), group_size(row, override))]
+    est = [estimate_s(row, k) for k in sizes]
+    if len(sizes) > 2 and len(set(sizes)) == 1:
+        return f"{len(sizes)} x {sizes[0]}" + ("" if est[0] is None else f" ({est[0]:.0f} s each)")
+    head = "+".join(map(str, sizes))
+    return head if est[0] is None else f"{head} ({'+'.join(f'{e:.0f}' for e in est)} s)"
 
 
 # =========================================================================================
@@ -267,7 +433,8 @@ def models_in(folder: Path) -> List[Path]:
 
 
 def state_of(row: Row, summary: Optional[dict], n_models: int) -> str:
-    """not started, done, failed, or in progress, from a run's summary.json."""
+    """not started, done, failed, or in progress, from a run's summary.json (a group's or a
+    single run's)."""
     if summary is None:
         return "not started"
     if summary.get("status") == "nan":
@@ -276,10 +443,111 @@ def state_of(row: Row, summary: Optional[dict], n_models: int) -> str:
     return "done" if summary.get("status") == "done" and complete else "in progress"
 
 
-def row_state(row: Row, results: Path) -> Tuple[str, Optional[dict]]:
-    folder = results / row.id
-    summary = read_json(folder / "summary.json")
-    return state_of(row, summary, len(models_in(folder))), summary
+GROUP_DIR = re.compile(r"seeds_(\d+)-(\d+)")
+
+
+@dataclass
+class Found:
+    """One run's files in the results: a seed group's folder ROW/seeds_S-E/, or, in the layout from
+    before seed groups, the row's own folder (one run of all its seeds)."""
+    folder: Path
+    summary: Optional[dict]
+    state: str
+    first: int
+    last: int
+    single: bool = False  # the layout from before seed groups
+
+    @property
+    def name(self) -> str:
+        return f"seeds_{self.first}-{self.last}"
+
+    @property
+    def seeds(self) -> range:
+        return range(self.first, self.last + 1)
+
+    def processes(self) -> List[dict]:
+        return (read_json(self.folder / "harness.json") or {}).get("processes", [])
+
+    def progress(self) -> List[dict]:
+        path = self.folder / "progress.csv"
+        return progress_rows(path) if path.exists() else []  # none before the first evaluation
+
+
+class RowResults:
+    """What the results folder holds of a row: its seed groups, merged. A row is done when groups
+    that are done cover all its seeds; where groups overlap (made with other group sizes), done
+    ones count first and the rest are superseded. A single run of the row from before seed groups
+    counts as one group if it is done; if not, nothing can go on from it (groups never resume it),
+    so it is kept for the record, as lost, and counts only in the GPU time."""
+
+    def __init__(self, row: Row, results: Path):
+        self.row, self.folder = row, results / row.id
+        found: List[Found] = []
+        if self.folder.is_dir():
+            for d in sorted(self.folder.iterdir()):
+                m = GROUP_DIR.fullmatch(d.name)
+                if m and d.is_dir():
+                    summary = read_json(d / "summary.json")
+                    found.append(Found(d, summary, state_of(row, summary, len(models_in(d))),
+                                       int(m.group(1)), int(m.group(2))))
+        summary = read_json(self.folder / "summary.json")
+        self.single = None
+        if summary is not None:
+            seeds = summary.get("seeds") or [summary["config"]["seed"]]
+            self.single = Found(self.folder, summary, state_of(row, summary, len(models_in(self.folder))),
+                                min(seeds), max(seeds), single=True)
+            if self.single.state == "done":
+                found.append(self.single)
+        self.runs: List[Found] = []  # the runs that make up the row, by first seed
+        self.superseded: List[Found] = []
+        used: set = set()
+        for f in sorted(found, key=lambda f: (f.state != "done", f.first)):
+            (self.superseded if used & set(f.seeds) else self.runs).append(f)
+            used |= set(f.seeds)
+        self.runs.sort(key=lambda f: f.first)
+        self.lost = [f for f in [self.single] if f is not None and f.state != "done"] + self.superseded
+        self.done_seeds = sorted({s for f in self.runs if f.state == "done" for s in f.seeds})
+        if any(f.state == "failed" for f in self.runs):
+            self.state = "failed"
+        elif set(range(1, row.seeds + 1)) <= set(self.done_seeds):
+            self.state = "done"
+        else:
+            self.state = "in progress" if self.runs else "not started"
+
+    def covered(self) -> set:
+        """Seeds of runs that are done or failed: `run` trains them no more."""
+        return {s for f in self.runs if f.state in ("done", "failed") for s in f.seeds}
+
+    def group(self, first: int, last: int) -> Optional[Found]:
+        return next((f for f in self.runs + self.superseded if not f.single and (f.first, f.last) == (first, last)), None)
+
+    def progress(self) -> List[dict]:
+        return [r for f in self.runs for r in f.progress()]
+
+    def summaries(self) -> List[dict]:
+        return [f.summary for f in self.runs if f.summary is not None]
+
+    def processes(self) -> List[dict]:
+        """Every hcrl.py process of the row; those of lost and superseded runs marked lost."""
+        lost = {id(f) for f in self.lost}
+        return [dict(p, lost=True) if id(f) in lost else p
+                for f in self.runs + self.lost for p in f.processes()]
+
+    def models(self) -> List[Path]:
+        return models_in(self.runs[0].folder) if self.runs else []
+
+    def state_text(self) -> str:
+        """done, or what is done of it and where its other runs stand."""
+        if self.state in ("done", "not started"):
+            return self.state
+        parts = [f"{len(self.done_seeds)} of {self.row.seeds} seeds done"] if self.state != "failed" else ["failed"]
+        parts += [f"{f.first}-{f.last} {f.summary.get('status')} at {fmt_m(f.summary.get('env_steps', 0))}"
+                  for f in self.runs if f.state != "done" and f.summary]
+        return "; ".join(parts)
+
+
+def row_state(row: Row, results: Path) -> str:
+    return RowResults(row, results).state
 
 
 def progress_rows(path: Path) -> List[dict]:
@@ -308,6 +576,7 @@ def fmt_m(steps: float) -> str:
 
 
 def describe(row: Row, summary: Optional[dict], state: str) -> str:
+    """One run (a group, or a single run from before groups) in a few words."""
     if summary is None:
         return state
     steps = fmt_m(summary.get("env_steps", 0))
@@ -357,46 +626,78 @@ def has_checkpoint(run: Path) -> bool:
 
 
 class Job:
-    def __init__(self, row: Row, slot: int, cmd: List[str], work_row: Path, pin: bool):
-        self.row, self.slot, self.cmd, self.work_row = row, slot, cmd, work_row
+    def __init__(self, group: Group, slot: int, cmd: List[str], work_dir: Path, pin: bool):
+        self.group, self.row, self.slot, self.cmd, self.work_dir = group, group.row, slot, cmd, work_dir
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         if pin:
             env["CUDA_VISIBLE_DEVICES"] = str(slot)
-        self.log = open(work_row / "hcrl.log", "a")
+        self.log = open(work_dir / "hcrl.log", "a")
         self.log.write(f"## {time.strftime('%Y-%m-%d %H:%M:%S')} gpu {slot}: {' '.join(cmd)}\n")
         self.log.flush()
         self.start, self.started = time.time(), time.strftime("%Y-%m-%dT%H:%M:%S")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
-        self.termed, self.seen = None, os.path.getsize(work_row / "hcrl.log")
+        self.termed, self.seen = None, os.path.getsize(work_dir / "hcrl.log")
 
     def relay(self) -> None:
         """Print the run's evaluation lines and errors as they come (the rest stays in the log)."""
-        with open(self.work_row / "hcrl.log", "rb") as f:
+        with open(self.work_dir / "hcrl.log", "rb") as f:
             f.seek(self.seen)
             data = f.read()
         complete = data.rfind(b"\n") + 1
         self.seen += complete
         for line in data[:complete].decode(errors="replace").splitlines():
             if line.startswith(("[", "error", "note", "done:", "paused", "interrupted", "Traceback")):
-                print(f"  {self.row.id}: {line}", flush=True)
+                print(f"  {self.group.id}: {line}", flush=True)
 
     def finish(self) -> int:
         code = self.proc.wait()
         self.log.close()
-        rec = read_json(self.work_row / "harness.json") or {"row": self.row.id, "processes": []}
+        rec = read_json(self.work_dir / "harness.json") or {"row": self.row.id, "group": self.group.name,
+                                                             "processes": []}
         rec["processes"].append({"started": self.started, "wall_s": round(time.time() - self.start, 1),
                                  "exit": code, "gpu": self.slot, "command": self.cmd[1:]})
-        (self.work_row / "harness.json").write_text(json.dumps(rec, indent=1))
+        (self.work_dir / "harness.json").write_text(json.dumps(rec, indent=1))
         return code
 
 
-def next_command(row: Row, work: Path, results: Path, left: float, chunk: Optional[float],
+def work_groups(row: Row, work: Path) -> List[Tuple[Group, str]]:
+    """The groups of the row that WORK holds (this machine ran them), each with its state there."""
+    out = []
+    folder = work / row.id
+    for d in sorted(folder.iterdir()) if folder.is_dir() else []:
+        m = GROUP_DIR.fullmatch(d.name)
+        if m and d.is_dir():
+            run = find_run(d)
+            summary = read_json(run / "summary.json") if run else None
+            out.append((Group(row, int(m.group(1)), int(m.group(2))),
+                        state_of(row, summary, len(models_in(d / "models")))))
+    return out
+
+
+def pending_groups(row: Row, work: Path, results: Path, size: int) -> List[Group]:
+    """The row's groups still to train, in order: those WORK holds unfinished (they go on from
+    their checkpoints), then the seeds that no group done, failed or held covers, split into
+    groups of at most `size` (a group that results hold unfinished, with no checkpoint here,
+    starts over)."""
+    taken = RowResults(row, results).covered()
+    held = []
+    for g, state in work_groups(row, work):
+        if set(g.range) & taken:
+            continue
+        if state not in ("done", "failed"):  # done or failed here: its files went out when it ended
+            held.append(g)
+        taken |= set(g.range)
+    rest = [s for s in range(1, row.seeds + 1) if s not in taken]
+    return held + [Group(row, a, b) for a, b in split_seeds(rest, size)]
+
+
+def next_command(group: Group, work: Path, results: Path, left: float, chunk: Optional[float],
                  no_new: bool) -> Tuple[Optional[List[str]], str]:
-    """The hcrl.py command that takes the row on, or None (with why) when there is nothing to do."""
-    work_row = work / row.id
-    run = find_run(work_row)
+    """The hcrl.py command that takes the group on, or None (with why) when there is nothing to do."""
+    row, work_dir = group.row, work / group.row.id / group.name
+    run = find_run(work_dir)
     summary = read_json(run / "summary.json") if run else None
-    models = models_in(work_row / "models")
+    models = models_in(work_dir / "models")
     stop = ["--stop-after-seconds", f"{max(1.0, min(chunk or math.inf, left - STARTUP_S)):.0f}"]
     base = [sys.executable, str(REPO / "hcrl.py")]
     if summary is not None:
@@ -414,64 +715,65 @@ def next_command(row: Row, work: Path, results: Path, left: float, chunk: Option
     if no_new:
         return None, "not started here (--no-new-rows)"
     why = "starts"
-    if row_state(row, results)[0] == "in progress":
+    if RowResults(row, results).group(group.first, group.last):
         why = "starts over: its checkpoint stayed on a machine that is gone"
-    start_afresh(work_row)
+    start_afresh(work_dir)
     flags = list(row.flags)
     if row.keep_models_at:
         flags = with_flag(with_flag(flags, "--total-env-steps", stage_totals(row)[0]),
                           "--num-evals", row.keep_models_at[0])
-    work_row.mkdir(parents=True, exist_ok=True)
-    return base + flags + ["--num-seeds", str(row.seeds), "--logdir", str(work_row)] + stop, why
+    work_dir.mkdir(parents=True, exist_ok=True)
+    return (base + flags + ["--seed", str(group.first), "--num-seeds", str(group.seeds), "--logdir", str(work_dir)]
+            + stop, why)
 
 
-def start_afresh(work_row: Path) -> None:
-    """Clear WORK/ROW for a new run of the row: the old run folder and models go, and the time of
-    the processes that made them stays in harness.json, marked lost."""
-    if not work_row.exists():
+def start_afresh(work_dir: Path) -> None:
+    """Clear WORK/ROW/GROUP for a new run of the group: the old run folder and models go, and the
+    time of the processes that made them stays in harness.json, marked lost."""
+    if not work_dir.exists():
         return
-    rec = read_json(work_row / "harness.json")
+    rec = read_json(work_dir / "harness.json")
     if rec:
         rec["processes"] = [dict(p, lost=True) for p in rec["processes"]]
-        (work_row / "harness.json").write_text(json.dumps(rec, indent=1))
-    for p in work_row.iterdir():
+        (work_dir / "harness.json").write_text(json.dumps(rec, indent=1))
+    for p in work_dir.iterdir():
         if p.is_dir():
             shutil.rmtree(p)
 
 
-def keep_model(row: Row, work_row: Path) -> None:
+def keep_model(work_dir: Path) -> None:
     """After a kept-model stage: the model of its last epoch, actor and psi1 only (all that
     Figure 6 needs; about a third of the file)."""
     import flax.serialization
 
-    run = find_run(work_row)
+    run = find_run(work_dir)
     summary = read_json(run / "summary.json")
     tree = flax.serialization.msgpack_restore((run / "model.msgpack").read_bytes())
     small = {"actor": tree["actor"], "critic": {"psi1": tree["critic"]["psi1"]}}
-    (work_row / "models").mkdir(exist_ok=True)
-    (work_row / "models" / f"model_{summary['env_steps']:012d}.msgpack").write_bytes(
+    (work_dir / "models").mkdir(exist_ok=True)
+    (work_dir / "models" / f"model_{summary['env_steps']:012d}.msgpack").write_bytes(
         flax.serialization.msgpack_serialize(small))
 
 
-def pack(row: Row, work_row: Path, out: Path) -> Path:
-    """OUT/ROW.tar.gz: progress.csv, summary.json, the log (without its in-epoch lines), the
-    harness's record of processes, the kept models. Written aside and renamed: a call cut at its
-    limit brings back the last complete archive."""
-    run = find_run(work_row)
-    target, tmp = out / f"{row.id}.tar.gz", out / f"{row.id}.tar.gz.part"
+def pack(group: Group, work_dir: Path, out: Path) -> Path:
+    """OUT/ROW__seeds_S-E.tar.gz: progress.csv, summary.json, the log (without its in-epoch
+    lines), the harness's record of processes, the kept models. Written aside and renamed: a call
+    cut at its limit brings back the last complete archive."""
+    run = find_run(work_dir)
+    target, tmp = out / f"{group.id}.tar.gz", out / f"{group.id}.tar.gz.part"
     with tarfile.open(tmp, "w:gz") as tar:
         for name in ("progress.csv", "summary.json"):
             if run and (run / name).exists():
                 tar.add(run / name, arcname=name)
-        if (work_row / "harness.json").exists():
-            tar.add(work_row / "harness.json", arcname="harness.json")
-        if (work_row / "hcrl.log").exists():
-            lines = (work_row / "hcrl.log").read_text(errors="replace").splitlines(keepends=True)
+        if (work_dir / "harness.json").exists():
+            tar.add(work_dir / "harness.json", arcname="harness.json")
+        if (work_dir / "hcrl.log").exists():
+            lines = (work_dir / "hcrl.log").read_text(errors="replace").splitlines(keepends=True)
             data = "".join(x for x in lines if not x.startswith("  epoch ")).encode()
             info = tarfile.TarInfo("hcrl.log")
             info.size, info.mtime = len(data), int(time.time())
             tar.addfile(info, io.BytesIO(data))
-        for m in models_in(work_row / "models"):
+        for m in models_in(work_dir / "models"):
             tar.add(m, arcname=m.name)
     os.replace(tmp, target)
     return target
@@ -486,6 +788,25 @@ def visible_gpus() -> Optional[int]:
     return sum(line.startswith("GPU ") for line in out.splitlines()) or None
 
 
+def fits(group: Group, work: Path, left: float, multi_call: bool) -> Optional[str]:
+    """Why a group that WORK does not hold is not started with `left` seconds of the call to go
+    (None: it is): its estimate is more than a call, or more than the time left."""
+    run = find_run(work / group.row.id / group.name)
+    if run is not None and has_checkpoint(run):
+        return None  # it goes on from its checkpoint, whatever is left: it pauses in time
+    est = estimate_s(group.row, group.seeds)
+    if est is None:
+        return None
+    if est > GROUP_TARGET_S:
+        if multi_call:
+            return None
+        return (f"not started: estimated {est:.0f} s, more than one call ({GROUP_TARGET_S:.0f} s): it would go "
+                f"on over about {math.ceil(est / GROUP_TARGET_S)} calls on one warm machine (--multi-call)")
+    if est + STARTUP_S > left:
+        return f"not started: estimated {est:.0f} s, {left:.0f} s left in this call"
+    return None
+
+
 def cmd_run(a, table: Table) -> int:
     t0 = time.time()
     deadline = t0 + a.budget
@@ -498,39 +819,46 @@ def cmd_run(a, table: Table) -> int:
         raise SystemExit(f"run: --gpus {slots}, but nvidia-smi lists {gpus}")
     pin = gpus is not None and slots > 1  # one GPU per process (on a CPU the slots just run side by side)
     picked = [r for r in table.rows if matches(r, table, a.rows)]
-    pending = [r for r in picked if row_state(r, results)[0] not in ("done", "failed")]
-    print(f"run: {len(pending)} of {len(picked)} rows not done, budget {a.budget:.0f} s, {slots} slot(s)"
-          f"{', dry run' if a.dry_run else ''}", flush=True)
+    rows = [r for r in picked if row_state(r, results) not in ("done", "failed")]
+    pending = [g for r in rows for g in pending_groups(r, work, results, group_size(r, a.group_size))]
+    print(f"run: {len(rows)} of {len(picked)} rows not done, {len(pending)} seed group(s) to train, "
+          f"budget {a.budget:.0f} s, {slots} slot(s){', dry run' if a.dry_run else ''}", flush=True)
     shipped = {p.name for p in out.iterdir() if p.is_file()}  # files this call already returns
-    skip: Dict[str, str] = {}  # rows this call takes no further, and why
+    skip: Dict[str, str] = {}  # groups this call takes no further, and why
     active: Dict[int, Job] = {}
     while True:
         for slot in range(slots):
             if slot in active or time.time() > deadline - MIN_LEFT_S:
                 continue
-            taken = {j.row.id for j in active.values()}
-            for row in pending:
-                if row.id in skip or row.id in taken:
+            taken = {j.group.id for j in active.values()}
+            for group in pending:
+                if group.id in skip or group.id in taken:
                     continue
-                if f"{row.id}.tar.gz" not in shipped and len(shipped) >= MAX_FILES:
-                    skip[row.id] = f"not started: no file left in this call ({MAX_FILES} at most)"
-                    print(f"  {row.id}: {skip[row.id]}", flush=True)
+                if f"{group.id}.tar.gz" not in shipped and len(shipped) >= MAX_FILES:
+                    skip[group.id] = f"not started: no file left in this call ({MAX_FILES} at most)"
+                    print(f"  {group.id}: {skip[group.id]}", flush=True)
+                    continue
+                why_not = fits(group, work, deadline - time.time(), a.multi_call)
+                if why_not:
+                    skip[group.id] = why_not
+                    print(f"  {group.id}: {why_not}", flush=True)
                     continue
                 if a.dry_run:
-                    cmd, why = dry_command(row, work, results)
+                    cmd, why = dry_command(group, work, results)
                 else:
-                    cmd, why = next_command(row, work, results, deadline - time.time(), a.chunk, a.no_new_rows)
+                    cmd, why = next_command(group, work, results, deadline - time.time(), a.chunk, a.no_new_rows)
                 if cmd is None:
-                    skip[row.id] = why
-                    print(f"  {row.id}: {why}", flush=True)
+                    skip[group.id] = why
+                    print(f"  {group.id}: {why}", flush=True)
                     continue
-                print(f"{time.strftime('%H:%M:%S')} {row.id} {why} (gpu {slot}, {deadline - time.time():.0f} s left): "
-                      f"{' '.join(cmd[1:])}", flush=True)
+                est = estimate_s(group.row, group.seeds)
+                print(f"{time.strftime('%H:%M:%S')} {group.id} {why} (gpu {slot}, {deadline - time.time():.0f} s left"
+                      f"{f', estimated {est:.0f} s' if est else ''}): {' '.join(cmd[1:])}", flush=True)
                 if a.dry_run:
-                    skip[row.id] = "dry run"
+                    skip[group.id] = "dry run"
                     break
-                active[slot] = Job(row, slot, cmd, work / row.id, pin)
-                shipped.add(f"{row.id}.tar.gz")
+                active[slot] = Job(group, slot, cmd, work / group.row.id / group.name, pin)
+                shipped.add(f"{group.id}.tar.gz")
                 break
         if not active:
             break
@@ -549,7 +877,7 @@ def cmd_run(a, table: Table) -> int:
             code = job.finish()
             job.relay()
             ended(job, code, out, skip)
-    left = [r.id for r in pending if r.id not in skip]
+    left = [g.id for g in pending if g.id not in skip]
     print(f"run: {time.time() - t0:.0f} s; files in {out}: {', '.join(sorted(shipped)) or 'none'}"
           f"{'; not reached: ' + ', '.join(left[:6]) + (' ...' if len(left) > 6 else '') if left else ''}",
           flush=True)
@@ -557,41 +885,41 @@ def cmd_run(a, table: Table) -> int:
 
 
 def ended(job: Job, code: int, out: Path, skip: Dict[str, str]) -> None:
-    """After a process: keep a stage's model, pack the row's files, say what happened."""
-    row, work_row = job.row, job.work_row
-    run = find_run(work_row)
+    """After a process: keep a stage's model, pack the group's files, say what happened."""
+    group, row, work_dir = job.group, job.row, job.work_dir
+    run = find_run(work_dir)
     summary = read_json(run / "summary.json") if run else None
     if code == DONE and summary and summary.get("status") == "done" and row.keep_models_at:
-        keep_model(row, work_row)
-    state = state_of(row, summary, len(models_in(work_row / "models")))
-    pack(row, work_row, out)
+        keep_model(work_dir)
+    state = state_of(row, summary, len(models_in(work_dir / "models")))
+    pack(group, work_dir, out)
     final = (summary or {}).get("final", {}).get("sampled_success_rate")
     res = f", sampled {final['mean']:.3f} ± {final['std']:.3f}" if final and state == "done" else ""
-    print(f"{time.strftime('%H:%M:%S')} {row.id}: exit {code}, {(summary or {}).get('status')} at "
+    print(f"{time.strftime('%H:%M:%S')} {group.id}: exit {code}, {(summary or {}).get('status')} at "
           f"{fmt_m((summary or {}).get('env_steps', 0))} env steps, {state}{res}", flush=True)
     more_stages = bool(row.keep_models_at) and summary is not None and \
         summary["config"]["total_env_steps"] < row.total
     if code == DONE and state != "done" and not more_stages:
-        skip[row.id] = "ended without completing the row"
+        skip[group.id] = "ended without completing the group"
     elif code not in (DONE, PAUSED_EXIT, 130, 143):  # a crash or bad flags: show why, try no more here
-        skip[row.id] = f"exit {code}"
-        tail = (work_row / "hcrl.log").read_text(errors="replace").splitlines()[-15:]
+        skip[group.id] = f"exit {code}"
+        tail = (work_dir / "hcrl.log").read_text(errors="replace").splitlines()[-15:]
         print("\n".join("    " + x for x in tail), flush=True)
-    elif code != DONE:  # paused or stopped: the budget is spent for this row in this call
-        skip[row.id] = "paused"
+    elif code != DONE:  # paused or stopped: the budget is spent for this group in this call
+        skip[group.id] = "paused"
     elif state == "done":
-        skip[row.id] = "done"
+        skip[group.id] = "done"
         shutil.rmtree(run / "checkpoints", ignore_errors=True)  # GBs at 5 seeds; nothing goes on from them
 
 
-def dry_command(row: Row, work: Path, results: Path) -> Tuple[Optional[List[str]], str]:
+def dry_command(group: Group, work: Path, results: Path) -> Tuple[Optional[List[str]], str]:
     """What next_command would do, without touching WORK."""
-    run = find_run(work / row.id)
+    run = find_run(work / group.row.id / group.name)
     summary = read_json(run / "summary.json") if run else None
     if summary is not None and has_checkpoint(run):
         return [sys.executable, "hcrl.py", "--resume", str(run)], f"resumes at {fmt_m(summary['env_steps'])}"
-    lost = row_state(row, results)[0] == "in progress"
-    return ([sys.executable, "hcrl.py", *row.flags, "--num-seeds", str(row.seeds)],
+    lost = RowResults(group.row, results).group(group.first, group.last) is not None
+    return ([sys.executable, "hcrl.py", *group.row.flags, "--seed", str(group.first), "--num-seeds", str(group.seeds)],
             "starts over: its checkpoint stayed on a machine that is gone" if lost else "starts")
 
 
@@ -609,31 +937,39 @@ def matches(row: Row, table: Table, patterns: Optional[str]) -> bool:
 SAFE_MEMBER = re.compile(r"(progress\.csv|summary\.json|hcrl\.log|harness\.json|model_\d{12}\.msgpack)")
 
 
+ARCHIVE = re.compile(r"(?P<row>.+?)(__(?P<group>seeds_\d+-\d+))?\.tar\.gz")
+
+
 def cmd_ingest(a, table: Table) -> int:
     src, results = Path(a.dir), Path(a.results)
     ids = {r.id for r in table.rows}
     archives = sorted(src.glob("*.tar.gz"))
     if not archives:
-        print(f"ingest: no ROW.tar.gz in {src}")
+        print(f"ingest: no ROW__seeds_S-E.tar.gz in {src}")
     for path in archives:
-        row_id = path.name[: -len(".tar.gz")]
+        m = ARCHIVE.fullmatch(path.name)
+        row_id, group = m.group("row"), m.group("group")  # no group: the layout from before seed groups
         if row_id not in ids:
             print(f"  {path.name}: no such row in table {table.name}, left alone")
             continue
+        folder = results / row_id / group if group else results / row_id
         with tempfile.TemporaryDirectory() as tmp, tarfile.open(path) as tar:
             members = [m for m in tar.getmembers() if m.isfile() and SAFE_MEMBER.fullmatch(m.name)]
             tar.extractall(tmp, members=members, filter="data")
-            print(f"  {row_id}: {ingest_row(table.by_id(row_id), Path(tmp), results / row_id)}")
+            print(f"  {path.name[:-len('.tar.gz')]}: {ingest_run(table.by_id(row_id), Path(tmp), folder)}")
     return 0
 
 
-def ingest_row(row: Row, new: Path, folder: Path) -> str:
-    """Copy one row's files in (the fetched folder may be read-only, so they are copied, not
-    moved). An older copy of the same run never replaces a newer one; another run of the row
-    replaces it, and the processes of the run it replaces stay in harness.json, marked lost."""
+def ingest_run(row: Row, new: Path, folder: Path) -> str:
+    """Copy one run's files in (the fetched folder may be read-only, so they are copied, not
+    moved). An older copy of the same run never replaces a newer one; another run of the same
+    group replaces it, and the processes of the run it replaces stay in harness.json, marked lost."""
     inc, old = read_json(new / "summary.json"), read_json(folder / "summary.json")
     if inc is None:
         return "no summary.json in the archive, left alone"
+    m = GROUP_DIR.fullmatch(folder.name)
+    if m and inc.get("seeds") != list(range(int(m.group(1)), int(m.group(2)) + 1)):
+        return f"its summary.json has seeds {inc.get('seeds')}, not those of {folder.name}: left alone"
     same = old is not None and old.get("run_dir") == inc.get("run_dir")
     if same and inc.get("env_steps", 0) < old.get("env_steps", 0):
         return f"kept the copy at {fmt_m(old['env_steps'])}: this one ({fmt_m(inc['env_steps'])}) is older"
@@ -644,30 +980,43 @@ def ingest_row(row: Row, new: Path, folder: Path) -> str:
     seen = {p["started"] for p in rec["processes"]}
     rec["processes"] = sorted(rec["processes"] + [p for p in procs if p["started"] not in seen],
                               key=lambda p: p["started"])
-    if folder.exists() and not same:
-        shutil.rmtree(folder)
+    if folder.exists() and not same:  # the files of the run it replaces (a row's group folders stay)
+        for f in folder.iterdir():
+            if f.is_file():
+                f.unlink()
     folder.mkdir(parents=True, exist_ok=True)
     for f in new.iterdir():
         if f.name != "harness.json":
             shutil.copyfile(f, folder / f.name)
     (folder / "harness.json").write_text(json.dumps(rec, indent=1) + "\n")
     state = state_of(row, inc, len(models_in(folder)))
-    return f"{describe(row, inc, state)}{'' if same or old is None else ' (replaces another run of this row)'}"
+    return f"{describe(row, inc, state)}{'' if same or old is None else ' (replaces another run of it)'}"
 
 
 # =========================================================================================
 # LIST
 # =========================================================================================
 def cmd_list(a, table: Table) -> int:
+    """One line per row (its state, and the seed groups it splits into with their estimated
+    seconds on one H100), then one per run that the results hold of it."""
     results = Path(a.results)
     counts = defaultdict(int)
-    width = max(len(r.id) for r in table.rows)
-    print(f"{'row':<{width}}  {'figures':<14} seeds  state")
+    plans = {r.id: plan_text(r, a.group_size) for r in table.rows}
+    width, pw = max(len(r.id) for r in table.rows), max(map(len, plans.values()))
+    print(f"{'row':<{width}}  {'figures':<14} seeds  {'groups (estimate, one H100)':<{pw}}  state")
     for row in table.rows:
-        state, summary = row_state(row, results)
-        counts[state] += 1
+        res = RowResults(row, results)
+        counts[res.state] += 1
         figs = ",".join(f.replace("fig", "") for f in table.figures_of(row))
-        print(f"{row.id:<{width}}  fig {figs:<10} {row.seeds:>5}  {describe(row, summary, state)}")
+        print(f"{row.id:<{width}}  fig {figs:<10} {row.seeds:>5}  {plans[row.id]:<{pw}}  {res.state_text()}")
+        for f in res.runs:
+            what = "one run of its seeds, from before seed groups" if f.single else f.name
+            print(f"    {what}: {describe(row, f.summary, f.state)}")
+        for f in res.lost:
+            what = (f"seeds {f.first}-{f.last} in one run, from before seed groups" if f.single
+                    else f"{f.name}, superseded by other groups")
+            at = f"{f.summary.get('status')} at {fmt_m(f.summary.get('env_steps', 0))} of {fmt_m(row.total)}"
+            print(f"    lost, kept for the record, not counted: {what}, {at}")
     states = ("done", "in progress", "not started", "failed")
     print(f"{len(table.rows)} rows: " + ", ".join(f"{counts[s]} {s}" for s in states))
     return 0
@@ -716,12 +1065,11 @@ def cmd_plot(a, table: Table) -> int:
                 any_line = False
                 for k, (variant, label) in enumerate(fig.lines):
                     row = table.row(task, variant)
-                    state, _ = row_state(row, results)
-                    path = results / row.id / "progress.csv"
-                    if not path.exists():
+                    res = RowResults(row, results)  # its groups' seeds, merged
+                    state, data = res.state, res.progress()
+                    if not data:
                         missing.append(row.id)
                         continue
-                    data = progress_rows(path)
                     for r, (metric, _) in enumerate(PANEL_ROWS):
                         steps, mean, std, n = curve(data, metric)
                         ax = axes[2 * b + r, c]
@@ -771,25 +1119,28 @@ def cell(steps, mean, std, target: int, epoch: int) -> Tuple[str, Optional[int]]
     return f"{mean[i]:.2f} ± {std[i]:.2f}", int(steps[i])
 
 
-def gpu_seconds(folder: Optional[Path], summary: dict) -> Tuple[str, float]:
-    """The row's GPU time: its processes' seconds (the harness's record; a run from before the
-    harness has none), then hcrl.py's own wall and training seconds."""
-    procs = (read_json(folder / "harness.json") or {}).get("processes", []) if folder else []
-    lost = sum(p["wall_s"] for p in procs if p.get("lost"))
-    run = f"run {summary.get('wall_s', 0):.0f}, train {summary.get('train_s', 0):.0f}"
+def gpu_seconds(procs: Optional[List[dict]], summaries: List[dict]) -> Tuple[str, float]:
+    """The row's GPU time: its processes' seconds, every group's (the harness's record; a run from
+    before the harness has none), then hcrl.py's own wall and training seconds, summed."""
+    wall, train = (sum(s.get(k, 0) for s in summaries) for k in ("wall_s", "train_s"))
+    run = f"run {wall:.0f}, train {train:.0f}"
     if not procs:
-        return run, summary.get("wall_s", 0)
+        return run, wall
+    lost = sum(p["wall_s"] for p in procs if p.get("lost"))
     spent = sum(p["wall_s"] for p in procs)
+    if not summaries:
+        return f"{spent:.0f} (lost {lost:.0f})", spent
     return f"{spent:.0f} ({run}{f', lost {lost:.0f}' if lost else ''})", spent
 
 
-def table_row(label: str, task: str, seeds_wanted: Optional[int], progress: Path, summary: Optional[dict],
-              state: str, targets: Sequence[int], folder: Optional[Path]) -> Tuple[str, float]:
-    if summary is None:
-        dash = " | ".join(["–"] * (2 * len(targets) + 3))
-        return f"| {task} | {label} | {seeds_wanted or '–'} | not run yet | {dash} |", 0.0
-    data = progress_rows(progress) if progress.exists() else []  # none before the first evaluation
-    epoch = summary["plan"]["env_steps_per_epoch"]
+def table_row(label: str, task: str, seeds_wanted: Optional[int], data: List[dict], summaries: List[dict],
+              state: str, targets: Sequence[int], procs: Optional[List[dict]]) -> Tuple[str, float]:
+    """One line of a figure's table: the seeds of `data` (one run's or a row's groups merged)."""
+    if not summaries:
+        dash = " | ".join(["–"] * (2 * len(targets) + 1))
+        gpu, spent = gpu_seconds(procs, []) if procs else ("–", 0.0)
+        return f"| {task} | {label} | {seeds_wanted or '–'} | {state} | {dash} | {gpu} | – |", spent
+    epoch = summaries[0]["plan"]["env_steps_per_epoch"]
     cells, at = [], []
     for metric, _ in PANEL_ROWS:
         steps, mean, std, n = curve(data, metric)
@@ -798,12 +1149,15 @@ def table_row(label: str, task: str, seeds_wanted: Optional[int], progress: Path
             cells.append(c)
             if metric == PANEL_ROWS[0][0]:
                 at.append("–" if s is None else fmt_m(s))
-    seeds = len(summary.get("seeds", []))
-    st = state if state != "in progress" else f"{summary['status']} at {fmt_m(summary['env_steps'])}"
-    devices = "+".join(sorted({card(s["versions"]["device"]) for s in summary.get("segments", [])}))
-    gpu, spent = gpu_seconds(folder, summary)
-    return (f"| {task} | {label} | {seeds} | {st} | {' | '.join(cells)} | {' / '.join(at)} | {gpu} | {devices} |",
+    seeds = len({s for x in summaries for s in x.get("seeds", [])})
+    devices = "+".join(sorted({card(s["versions"]["device"]) for x in summaries for s in x.get("segments", [])}))
+    gpu, spent = gpu_seconds(procs, summaries)
+    return (f"| {task} | {label} | {seeds} | {state} | {' | '.join(cells)} | {' / '.join(at)} | {gpu} | {devices} |",
             spent)
+
+
+def single_state(summary: dict, state: str) -> str:
+    return state if state != "in progress" else f"{summary['status']} at {fmt_m(summary['env_steps'])}"
 
 
 def figure_block(table: Table, fig: Figure, results: Path) -> str:
@@ -811,23 +1165,25 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
     head = (["task", "line", "seeds", "state"] + [f"sampled {t}" for t in ts] + [f"tanh(mean) {t}" for t in ts]
             + ["evals at (env steps)", "GPU s", "card"])
     out = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 4 + ["---:"] * (2 * len(ts) + 2) + ["---"]) + "|"]
-    total, done = 0.0, 0
+    total, done, lost = 0.0, 0, []
     for task in fig.tasks:
         for variant, label in fig.lines:
             row = table.row(task, variant)
-            state, summary = row_state(row, results)
-            line, spent = table_row(label, task, row.seeds, results / row.id / "progress.csv", summary, state,
-                                    table.targets, results / row.id)
+            res = RowResults(row, results)
+            state = "not run yet" if res.state == "not started" else res.state_text()
+            line, spent = table_row(label, task, row.seeds, res.progress(), res.summaries(), state,
+                                    table.targets, res.processes())
             out.append(line)
             total += spent
-            done += state == "done"
+            done += res.state == "done"
+            lost += [(task, label, row, f) for f in res.lost if f.summary is not None]
     n = len(fig.tasks) * len(fig.lines)
     out.append("")
-    out.append(f"{done} of {n} rows done; GPU time of this figure's rows: {total / 60:.1f} min "
-               "(a row that serves several figures counts in each).")
+    out.append(f"{done} of {n} rows done; GPU time of this figure's rows: {total / 60:.1f} min, lost runs "
+               "included (a row that serves several figures counts in each).")
     if fig.name == "fig6":
         row = table.row(fig.tasks[0], fig.lines[0][0])
-        models = models_in(results / row.id)
+        models = RowResults(row, results).models()
         kept = ", ".join(fmt_m(int(m.stem.split("_")[1])) for m in models) or "none yet"
         out.append(f"Models kept (actor and psi1): {kept}. Picture: `python benchmarks/reproduce.py tsne`"
                    + (f" writes [fig6.png]({rel(results / 'fig6.png')})." if (results / "fig6.png").exists()
@@ -835,6 +1191,14 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
     elif (results / f"{fig.name}.png").exists():
         png = rel(results / f"{fig.name}.png")
         out.append(f"Curves: [{fig.name}.png]({png}) (`python benchmarks/reproduce.py plot`).")
+    if lost:
+        out += ["", "Lost runs, kept for the record (their checkpoints went with their machines; not counted as "
+                "the rows' results; their GPU time is in the rows' above):", ""]
+        out += out[:2]
+        for task, label, row, f in lost:
+            what = "one run of all its seeds, before seed groups" if f.single else f"{f.name}, superseded"
+            out.append(table_row(f"{label} ({what})", task, None, f.progress(), [f.summary],
+                                 single_state(f.summary, f.state), table.targets, None)[0])
     earlier = [e for e in table.earlier if e.figure == fig.name]
     if earlier:
         out += ["", "Before this harness (shown for comparison, not counted as the rows' results):", ""]
@@ -842,7 +1206,9 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
         for e in earlier:
             summary = read_json(REPO / e.summary)
             state = (summary or {}).get("status", "not found")
-            out.append(table_row(e.label, e.task, None, REPO / e.progress, summary, state, table.targets, None)[0])
+            path = REPO / e.progress
+            out.append(table_row(e.label, e.task, None, progress_rows(path) if path.exists() else [],
+                                 [summary] if summary else [], state, table.targets, None)[0])
     return "\n".join(out)
 
 
@@ -857,8 +1223,9 @@ def rel(path: Path) -> str:
 def section_template(table: Table, fig: Figure) -> str:
     lines = ", ".join(f"{label} (`{' '.join(VARIANTS[v])}`)" for v, label in fig.lines)
     return (f"## {fig.title}\n\n**The paper's claim.** {fig.claim}\n\n"
-            f"**What runs.** Tasks: {', '.join(fig.tasks)}. Lines: {lines}; each row `--num-seeds "
-            f"{table.row(fig.tasks[0], fig.lines[0][0]).seeds}`, every other flag the paper's (Table 1).\n\n"
+            f"**What runs.** Tasks: {', '.join(fig.tasks)}. Lines: {lines}; each row "
+            f"{table.row(fig.tasks[0], fig.lines[0][0]).seeds} seeds in seed groups (`--seed S --num-seeds K`, "
+            f"\"How the rows run\"), every other flag the paper's (Table 1).\n\n"
             f"{begin(fig.name)}\n{end(fig.name)}\n\n**Verdict.** not run yet.\n")
 
 
@@ -868,9 +1235,10 @@ The paper shows its results as curves without numbers or spread. Here each figur
 rate at the evaluations nearest 2M, 5M and 10M env steps, mean ± std over the seeds (population std),
 with both evaluations of the same 256 starts and goals: **sampled** actions (the paper's evaluator, the
 headline) and the deterministic **tanh(mean)**. "evals at" gives the env steps of those evaluations (the
-nearest within one epoch; "–" where the run has none). "GPU s" is the seconds of the row's hcrl.py
-processes (every one, a lost attempt included), then hcrl.py's own wall and training seconds
-(summary.json); "card" is the GPU of its segments.
+nearest within one epoch; "–" where the run has none). A row's seeds are trained in seed groups (one
+run each) and merged here. "GPU s" is the seconds of the row's hcrl.py processes (every one, of every
+group, a lost attempt included), then hcrl.py's own wall and training seconds (summary.json, summed
+over the groups); "card" is the GPU of their segments.
 
 The tables are written by `python benchmarks/reproduce.py table` from `benchmarks/results/paper/`
 (between the markers; the claim, the setup and the verdict are written by hand and kept). How the rows
@@ -888,7 +1256,7 @@ def cmd_table(a, table: Table) -> int:
         _, post = rest.split(end(fig.name), 1)
         text = pre + begin(fig.name) + "\n" + figure_block(table, fig, results) + "\n" + end(fig.name) + post
         verdict = post.split("\n## ", 1)[0]
-        done = any(row_state(table.row(t, v), results)[0] == "done" for t in fig.tasks for v, _ in fig.lines)
+        done = any(row_state(table.row(t, v), results) == "done" for t in fig.tasks for v, _ in fig.lines)
         if done and "not run yet" in verdict:
             print(f"{fig.name}: has results, but its verdict still says 'not run yet'")
     doc.write_text(text)
@@ -903,7 +1271,8 @@ def cmd_tsne(a, table: Table) -> int:
     results = Path(a.results)
     fig6 = next(f for f in table.figures if f.name == "fig6")
     row = table.row(fig6.tasks[0], fig6.lines[0][0])
-    folder = results / row.id
+    res = RowResults(row, results)
+    folder = res.runs[0].folder if res.runs else results / row.id  # its one group, seeds_1-1
     summary, models = read_json(folder / "summary.json"), models_in(folder)
     if summary is None or not models:
         raise SystemExit(f"tsne: no kept models in {folder}: run the row {row.id} and ingest it first")
@@ -1008,46 +1377,73 @@ def cmd_selftest(a, _table: Table) -> int:
     tiny = tiny_table()
     plan = hcrl.run_plan(hcrl.parse_args(list(tiny.rows[0].flags) + ["--unroll-length", "62"]))
     evals = [plan["prefill_env_steps"] + k * plan["env_steps_per_epoch"] for k in (1, 2, 3)]
+    hc, crl, tsne = "point_mass__hcrl", "point_mass__crl", "point_mass__hcrl_tsne"
+    groups = [f"{hc}__seeds_1-2", f"{hc}__seeds_3-3", f"{crl}__seeds_1-2", f"{tsne}__seeds_1-1"]
 
     assert "3 rows: 0 done, 0 in progress, 3 not started" in me("list")
     (tmp / "full").mkdir()
-    for k in range(MAX_FILES):  # a call that has no file left to bring a row back starts none
+    for k in range(MAX_FILES):  # a call that has no file left to bring a group back starts none
         (tmp / "full" / f"other{k}.txt").write_text("")
     assert "no file left" in me("run", "--dry-run", "--budget", "600", "--work", str(work), "--out", str(tmp / "full"))
-    # a pause: with a budget of 1 s per process, the first one prefills, compiles and pauses
-    # before its first epoch (a checkpoint of the prefilled state), deterministically
-    me("run", "--budget", "600", "--chunk", "1", "--rows", "point_mass__hcrl", "--work", str(work), "--out", str(tmp / "o1"))
-    assert list(members(tmp / "o1")) == ["point_mass__hcrl.tar.gz"], members(tmp / "o1")
-    s, rows = unpacked(tmp / "o1", "point_mass__hcrl")
-    assert s["status"] == "paused" and s["env_steps"] == plan["prefill_env_steps"] and not rows, (s["status"], s["env_steps"])
-    assert "in progress: paused" in me("ingest", str(tmp / "o1")) and "1 in progress" in me("list")
-    # a fresh machine has no checkpoint: the paused row would start over
+    # a pause: with a budget of 1 s per process, each group's first process prefills, compiles
+    # and pauses before its first epoch (a checkpoint of the prefilled state), deterministically
+    me("run", "--budget", "600", "--chunk", "1", "--rows", hc, "--work", str(work), "--out", str(tmp / "o1"))
+    assert list(members(tmp / "o1")) == [f"{g}.tar.gz" for g in groups[:2]], members(tmp / "o1")
+    for g in groups[:2]:
+        s, rows = unpacked(tmp / "o1", g)
+        assert s["status"] == "paused" and s["env_steps"] == plan["prefill_env_steps"] and not rows, (s["status"], s["env_steps"])
+    assert me("ingest", str(tmp / "o1")).count("in progress: paused") == 2 and "1 in progress" in me("list")
+    # a fresh machine has no checkpoint: the paused groups would start over
     assert "starts over" in me("run", "--dry-run", "--budget", "600", "--work", str(tmp / "empty"), "--out", str(tmp / "o0"))
-    # the rest, two rows at a time: the paused row resumes, the next one runs whole, the
-    # kept-model row in three stages
+    # the rest, two groups at a time: the paused groups resume, the next row runs whole (one
+    # group), the kept-model row in three stages
     me("run", "--budget", "900", "--gpus", "2", "--work", str(work), "--out", str(tmp / "o2"))
     got = members(tmp / "o2")
-    assert sorted(got) == sorted(f"{r.id}.tar.gz" for r in tiny.rows), got
-    s, rows = unpacked(tmp / "o2", "point_mass__hcrl")
-    assert s["status"] == "done" and len(s["segments"]) == 2, (s["status"], len(s["segments"]))
-    assert sorted((int(r["env_steps"]), r["seed"]) for r in rows) == sorted((e, str(k)) for e in evals for k in (1, 2))
-    s, rows = unpacked(tmp / "o2", "point_mass__hcrl_tsne")
+    assert sorted(got) == sorted(f"{g}.tar.gz" for g in groups), got
+    merged = []
+    for g, seeds in ((groups[0], (1, 2)), (groups[1], (3,))):
+        s, rows = unpacked(tmp / "o2", g)
+        assert s["status"] == "done" and len(s["segments"]) == 2 and s["seeds"] == list(seeds), (s["status"], s["seeds"])
+        assert sorted((int(r["env_steps"]), int(r["seed"])) for r in rows) == sorted((e, k) for e in evals for k in seeds)
+        merged += rows
+    s, rows = unpacked(tmp / "o2", groups[3])
     assert s["status"] == "done" and len(s["segments"]) == 3
     assert s["plan"]["env_steps_per_epoch"] == plan["env_steps_per_epoch"]  # the stages keep the unsplit epochs
     assert [int(r["env_steps"]) for r in rows] == evals, [r["env_steps"] for r in rows]
-    assert sum(n.startswith("model_") for n in got["point_mass__hcrl_tsne.tar.gz"]) == 3
+    assert sum(n.startswith("model_") for n in got[f"{groups[3]}.tar.gz"]) == 3
     me("ingest", str(tmp / "o2"))
-    assert "3 rows: 3 done" in me("list")
+    out = me("list")
+    assert "3 rows: 3 done" in out and "seeds_1-2: done" in out and "seeds_3-3: done" in out, out
     assert "0 of 3 rows not done" in me("run", "--budget", "600", "--work", str(work), "--out", str(tmp / "o3"))
     assert not list((tmp / "o3").glob("*")), "a call with every row done must start nothing"
-    assert "older" in me("ingest", str(tmp / "o1"))  # the paused copy does not replace the done run
-    procs = json.loads((results / "point_mass__hcrl" / "harness.json").read_text())["processes"]
-    assert [p["exit"] for p in procs] == [75, 0], procs
+    assert "older" in me("ingest", str(tmp / "o1"))  # a paused copy does not replace the done run
+    for g in groups[:2]:
+        procs = json.loads((results / hc / g.split("__")[-1] / "harness.json").read_text())["processes"]
+        assert [p["exit"] for p in procs] == [75, 0], procs
+    # the merge: the row's seeds are both groups' (what plot and table read)
+    res = RowResults(tiny.by_id(hc), results)
+    assert sorted((int(r["env_steps"]), int(r["seed"])) for r in res.progress()) == \
+        sorted((e, k) for e in evals for k in (1, 2, 3))
+    assert len(res.processes()) == 4 and len(res.summaries()) == 2
+    # seed groups are the seeds of one run: seeds 1-3 in one process, against the two groups
+    one = tmp / "one"
+    cmd = [sys.executable, str(REPO / "hcrl.py"), *tiny.by_id(hc).flags, "--seed", "1", "--num-seeds", "3",
+           "--logdir", str(one)]
+    subprocess.run(cmd, check=True, capture_output=True, cwd=REPO)
+    whole = {(int(r["env_steps"]), int(r["seed"])): r for r in progress_rows(next(one.glob("*/progress.csv")))}
+    split = {(int(r["env_steps"]), int(r["seed"])): r for r in res.progress()}
+    assert sorted(whole) == sorted(split)
+    metrics = [m for m in whole[min(whole)] if m.endswith(("_success_rate", "_final_dist", "_loss"))]
+    worst = max(abs(float(whole[k][m]) - float(split[k][m])) for k in whole for m in metrics)
+    print(f"seeds 1-3 in one run against groups 1-2 and 3-3: {len(whole)} evaluations x {len(metrics)} metrics, "
+          f"largest difference {worst:.3g}", flush=True)
+    assert worst < 1e-4, worst
     me("plot")
     assert (results / "fig4.png").read_bytes()[:4] == b"\x89PNG"
     me("table")
     text = doc.read_text()
     assert text.count("| point_mass |") == 3 and "±" in text and "3 seeds, not the 5" in text, text
+    assert "| point_mass | HCRL | 3 | done |" in text, text  # the two groups' seeds in one line
     doc.write_text(text.replace("**Verdict.** not run yet.", "**Verdict.** hand-written.", 1))
     me("table")
     assert doc.read_text() == text.replace("**Verdict.** not run yet.", "**Verdict.** hand-written.", 1)
@@ -1061,23 +1457,30 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--table", choices=sorted(TABLES), default="paper",
-                   help="the experiments: the paper's, or point_mass rows for a CPU check")
+                   help="the experiments: the paper's; tiny: point_mass rows for the selftest; short: the "
+                        "paper's rows at tiny sizes and 2000 env steps, to show that a row trains")
     p.add_argument("--results", help=f"results folder (default: {RESULTS.relative_to(REPO)}; "
                    "--table tiny needs its own)")
     p.add_argument("--doc", help=f"the tables' file (default: {DOC.name}; for --table tiny, in --results)")
     sub = p.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("list", help="the rows and their state")
-    r = sub.add_parser("run", help="train the next rows that are not done, within a budget")
+    gs = argparse.ArgumentParser(add_help=False)
+    gs.add_argument("--group-size", type=int, help="seeds per group, every row (default: each row's estimate "
+                    "of what fits one call, as `list` shows)")
+    sub.add_parser("list", parents=[gs], help="the rows, their seed groups and their state")
+    r = sub.add_parser("run", parents=[gs], help="train the next seed groups that are not done, within a budget")
     r.add_argument("--budget", type=float, required=True, help="seconds this command may take")
     r.add_argument("--work", required=True, help="run folders and checkpoints (never the repo, never OUT)")
-    r.add_argument("--out", required=True, help="where each row's ROW.tar.gz goes")
+    r.add_argument("--out", required=True, help="where each group's ROW__seeds_S-E.tar.gz goes")
     r.add_argument("--rows", help="comma-separated globs over row ids or figures (ant__*, fig7)")
-    r.add_argument("--gpus", type=int, default=1, help="rows trained at once, one per GPU; 0 = every visible GPU")
+    r.add_argument("--gpus", type=int, default=1, help="groups trained at once, one per GPU; 0 = every visible GPU")
     r.add_argument("--chunk", type=float, help="each process's --stop-after-seconds at most this (default: the budget left)")
     r.add_argument("--no-new-rows", action="store_true",
-                   help="only go on with the rows WORK holds (the last call on a machine)")
+                   help="only go on with the seed groups WORK holds (the last call on a machine)")
+    r.add_argument("--multi-call", action="store_true",
+                   help="also start groups estimated at more than one call (pushers, cheetah, arms): they go "
+                        "on only over consecutive calls on one warm machine")
     r.add_argument("--dry-run", action="store_true", help="say what would run, run nothing")
-    i = sub.add_parser("ingest", help="copy the ROW.tar.gz files of a fetched folder into the results folder")
+    i = sub.add_parser("ingest", help="copy the ROW__seeds_S-E.tar.gz files of a fetched folder into the results folder")
     i.add_argument("dir")
     sub.add_parser("plot", help="one PNG per figure next to the results")
     sub.add_parser("table", help="write REPRODUCTION.md's tables")
@@ -1090,7 +1493,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     table = TABLES[a.table]()
     if a.table != "paper" and a.cmd != "selftest" and a.results is None:
-        p.error("--table tiny needs --results DIR (the repo's results folder is the paper's)")
+        p.error(f"--table {a.table} needs --results DIR (the repo's results folder is the paper's)")
     a.results = a.results or str(RESULTS)
     a.doc = a.doc or str(DOC if a.table == "paper" else Path(a.results) / "REPRODUCTION.md")
     return {"list": cmd_list, "run": cmd_run, "ingest": cmd_ingest, "plot": cmd_plot, "table": cmd_table,
