@@ -66,8 +66,8 @@ can go on from it, so it is kept for the record as lost: `list` and `table` show
 counts in the row's GPU time only, and the row is trained in groups.
 
 A short run of any row (a pusher, an arm) shows that the harness trains it: `--table short` is
-the paper's rows at tiny sizes (4 envs, 20-step episodes, 2,000 env steps, two seeds in groups
-of one), on a CPU in minutes (an arm's MJX compile takes longest), into a folder of its own:
+the paper's rows at tiny sizes (4 envs, 20-step episodes, 2,000 env steps, two seeds in one
+group), on a CPU in minutes (an arm's MJX compile takes longest), into a folder of its own:
 
     python benchmarks/reproduce.py --table short --results /tmp/short run --budget 1800 \
         --rows pusher_easy__hcrl,arm_push_easy__hcrl --work /tmp/short_work --out /tmp/short_out
@@ -294,7 +294,7 @@ SHORT = ("--num-envs", "4", "--num-eval-envs", "4", "--episode-length", "20", "-
 
 
 def short_table() -> Table:
-    """The paper's rows at SHORT's sizes, two seeds each in groups of one (the Fig. 6 row: one seed,
+    """The paper's rows at SHORT's sizes, two seeds each in one group (the Fig. 6 row: one seed,
     models kept after both epochs): a check that a row trains, on a CPU or a GPU, not a result."""
     paper = paper_table()
 
@@ -303,7 +303,7 @@ def short_table() -> Table:
         for name, value in zip(SHORT[::2], SHORT[1::2]):
             flags = with_flag(flags, name, value)
         keep = (1, 2) if r.keep_models_at else ()
-        return dataclasses.replace(r, flags=tuple(flags), seeds=min(r.seeds, 2), group=1, keep_models_at=keep)
+        return dataclasses.replace(r, flags=tuple(flags), seeds=min(r.seeds, 2), group=2, keep_models_at=keep)
 
     return Table("short", tuple(short(r) for r in paper.rows), paper.figures, (1_000, 1_500, 2_000))
 
@@ -646,7 +646,8 @@ class Job:
         complete = data.rfind(b"\n") + 1
         self.seen += complete
         for line in data[:complete].decode(errors="replace").splitlines():
-            if line.startswith(("[", "error", "note", "done:", "paused", "interrupted", "Traceback")):
+            if line.startswith(("[", "error", "note", "done:", "paused", "interrupted", "Traceback")) \
+                    and not line.startswith("[Compiling"):  # XLA's slow-compile alarm
                 print(f"  {self.group.id}: {line}", flush=True)
 
     def finish(self) -> int:
@@ -1397,7 +1398,8 @@ def cmd_selftest(a, _table: Table) -> int:
     assert "starts over" in me("run", "--dry-run", "--budget", "600", "--work", str(tmp / "empty"), "--out", str(tmp / "o0"))
     # the rest, two groups at a time: the paused groups resume, the next row runs whole (one
     # group), the kept-model row in three stages
-    me("run", "--budget", "900", "--gpus", "2", "--work", str(work), "--out", str(tmp / "o2"))
+    # (a budget for a CPU shared with other work: about 4 minutes on 2 idle cores)
+    me("run", "--budget", "1800", "--gpus", "2", "--work", str(work), "--out", str(tmp / "o2"))
     got = members(tmp / "o2")
     assert sorted(got) == sorted(f"{g}.tar.gz" for g in groups), got
     merged = []
