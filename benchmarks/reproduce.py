@@ -1382,6 +1382,14 @@ def cmd_selftest(a, _table: Table) -> int:
     groups = [f"{hc}__seeds_1-2", f"{hc}__seeds_3-3", f"{crl}__seeds_1-2", f"{tsne}__seeds_1-1"]
 
     assert "3 rows: 0 done, 0 in progress, 3 not started" in me("list")
+    # the short table: a pusher and an arm row at tiny sizes, what run would start (the training
+    # itself, minutes of compiling on a CPU, is the README's command)
+    short = subprocess.run([sys.executable, __file__, "--table", "short", "--results", str(tmp / "short"), "run",
+                            "--dry-run", "--gpus", "2", "--budget", "600", "--rows", "pusher_easy__hcrl,arm_push_easy__hcrl",
+                            "--work", str(tmp / "short_work"), "--out", str(tmp / "short_out")],
+                           capture_output=True, text=True, check=True).stdout
+    print(short, flush=True)
+    assert short.count("--total-env-steps 2000 --num-evals 2 --seed 1 --num-seeds 2") == 2, short
     (tmp / "full").mkdir()
     for k in range(MAX_FILES):  # a call that has no file left to bring a group back starts none
         (tmp / "full" / f"other{k}.txt").write_text("")
