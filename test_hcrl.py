@@ -20,6 +20,12 @@ import time
 # two CPU devices, for the data-parallel tests (set before jax starts; one-device code uses devices()[0])
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+# The suite compiles hundreds of tiny programs and runs each for milliseconds, so LLVM's
+# optimisation of the machine code is time spent for nothing: it is off (the numbers do not depend
+# on it; no fast-math either way). The env probes' physics runs long enough to need it, and asks
+# for XLA's default level again per compile (ENV_PROBE_OPTIONS).
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
 
 import flax  # noqa: E402
 import jax  # noqa: E402
@@ -641,7 +647,9 @@ def env_probe(name):
 
     def f(key):
         k_reset, k_act = jax.random.split(key)
-        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        # reset and with_goal one state at a time (lax.map): their unbatched programs compile in
+        # about three quarters of the vmapped ones' time; the rollout stays vmapped, as training runs it
+        s0 = jax.lax.map(env.reset, jax.random.split(k_reset, n))
         acts = jax.random.uniform(k_act, (steps, 2, env.action_size), minval=-1, maxval=1)
 
         def one(s, a):
@@ -650,12 +658,16 @@ def env_probe(name):
 
         _, obs = jax.lax.scan(one, jax.tree.map(lambda x: x[:2], s0), acts)  # 2 envs roll out
         ach = env.achieved_goal(s0.obs)
-        both = jax.tree.map(lambda x: jnp.concatenate([x, x]), s0)  # one vmap: one compile
-        moved = jax.vmap(env.with_goal)(both, jnp.concatenate([ach, ach + 10 * env.goal_reach_thresh + 1.0]))
+        both = jax.tree.map(lambda x: jnp.concatenate([x, x]), s0)  # one map over both: one compile
+        goals = jnp.concatenate([ach, ach + 10 * env.goal_reach_thresh + 1.0])
+        moved = jax.lax.map(lambda state_goal: env.with_goal(*state_goal), (both, goals))
         on, off = (jax.tree.map(lambda x: x[sl], moved) for sl in (slice(0, n), slice(n, 2 * n)))
         return s0, obs, on, off
 
-    return env, jax.jit(f)
+    return env, jax.jit(f).lower(jax.random.PRNGKey(0)).compile(compiler_options=ENV_PROBE_OPTIONS)
+
+
+ENV_PROBE_OPTIONS = {"xla_backend_optimization_level": 3}  # XLA's default, which the suite turns off
 
 
 # The default suite probes one or more tasks of every family; the heavier members of the arm,
@@ -684,11 +696,9 @@ def test_env_invariants(name):
     again = f(jax.random.PRNGKey(0))
     for a, b in zip(jax.tree.leaves((s0, obs)), jax.tree.leaves(again[:2])):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    # reset and step must return the same structure and dtypes (else a jitted step compiles twice)
-    s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    s1 = jax.eval_shape(env.step, s, jax.ShapeDtypeStruct((env.action_size,), jnp.float32))
-    assert jax.tree.structure(s) == jax.tree.structure(s1)
-    assert [(x.shape, x.dtype) for x in jax.tree.leaves(s)] == [(x.shape, x.dtype) for x in jax.tree.leaves(s1)]
+    # reset and step return the same structure, shapes and dtypes (else a jitted step compiles
+    # twice): the probe's lax.scan carries reset's state through step, and scan refuses a carry
+    # whose type changes, so reaching this line proves it without tracing either again
 
 
 def test_unknown_env_lists_valid_names():
