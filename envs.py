@@ -1,114 +1,32 @@
-"""Goal-conditioned tasks for HCRL: JaxGCRL's suite, ported to MuJoCo MJX / brax.
+"""Goal-conditioned tasks for HCRL on MuJoCo MJX and brax: JaxGCRL's suite (Bortkiewicz et al.,
+ICLR 2025), rebuilt. README.md ("Differences from JaxGCRL") lists where a task departs from it.
 
-Every task is a small class on one base, `GoalEnv`:
+Every task is a short class on one base, `GoalEnv`:
   obs = concat(state, goal), `state_dim` = len(state), `obs[goal_indices]` is the achieved goal,
-  success = ||achieved - goal|| < goal_reach_thresh, reward = success (sparse).
-A task only says how to draw a start and a goal (`_reset_physics`), how to read an observation
-(`_obs`) and when the body is unhealthy (`_terminated`). Episodes, auto-reset and vmap live in
-hcrl.py (the goal-env glue), so a task stays a pure function of (rng) and (state, action).
-
+  success = goal_distance(obs) < goal_reach_thresh (the norm of achieved - goal unless the task
+  says otherwise), reward = success (sparse), done = 1 when the body falls (`healthy_z_range`).
+A task draws a start and a goal (`_reset_physics`) and reads its observation (`_obs`); the class
+docstring gives the observation layout, goal, success rule and episode length. Episodes,
+auto-reset and vmap live in hcrl.py, so a task is a pure function of (rng) and (state, action).
 `reset` and `step` return the same `State` structure and dtypes, so a jitted step compiles once.
+
+Top to bottom: the base classes and `Physics` (how one backend runs a family); the point mass;
+the maze layouts; the families (ant, humanoid, cheetah, reacher, pusher, Franka arm), each with
+its MJCF builder, its physics table and its tasks; the registry (`make_env`); rendering.
 """
-
-# DEVIATIONS FROM JAXGCRL, locomotion tasks:
-# - Reward is sparse (= success) for every task, as the base does. JaxGCRL's simple_*_maze and
-#   humanoid_*_maze always use a dense reward (simple: -dist + 1 - 0.5*|a|^2; humanoid maze:
-#   -dist + 5 - 0.1*|ctrl|^2); the others are sparse in practice (dense_reward never enabled).
-# - Each task's default physics (`default_backend`, chosen by backend "auto") is JaxGCRL's: brax
-#   spring for ant*, simple*, humanoid*, MJX for ant_push and cheetah. MJX and the other brax
-#   pipelines are offered with JaxGCRL's per-backend timestep x frames and gear changes.
-# - Every reset draws a fresh start and goal (JaxGCRL's auto-reset replays the first reset's
-#   start/goal for the whole run in each env slot); the training glue calls reset per episode.
-# - ant_ball: the ball's y offset uses the ball's own angle phi (JaxGCRL uses the target angle
-#   theta: ENVS.md §8.3), so the ball lies on a unit circle around 0.2*target as intended.
-# - ant_ball_u_maze / ant_ball_big_maze: goal_indices = (29, 30), the ball xy (JaxGCRL has the
-#   off-by-one (28, 29): last ant joint velocity and ball x; ENVS.md §8.2).
-# - ant_ball_*_maze: goal cell and ball cell are drawn with independent keys (JaxGCRL reuses one
-#   key for both draws, correlating the two indices); registered under the working names
-#   ant_ball_u_maze / ant_ball_big_maze (JaxGCRL's listed name `ant_ball_maze` cannot be built).
-# - ant_push: the reset zeroes the velocity of all five trailing DoFs (movable x, y, z, target
-#   x, y); JaxGCRL's qd[-4:] leaves the N(0, 0.1^2) velocity noise on movable x (ENVS.md §8.4).
-# - humanoid_*_maze: goal_reach_thresh = 0.5 is set (JaxGCRL's HumanoidMaze lacks the attribute,
-#   breaking HER; its success threshold is already 0.5).
-# - cheetah: only backend 'mjx' is accepted (JaxGCRL silently ignores the backend argument and
-#   always builds mjx); its dense-reward sign bug (ctrl_cost - dist) is moot with sparse reward.
-# - Metrics are the base's (dist, success, success_easy); JaxGCRL's extra reward_* / x_position /
-#   distance_from_origin / velocity metrics are not emitted.
-# - Target bodies whose joint attributes ENVS.md does not give (humanoid, simple maze) get
-#   armature/damping/stiffness 0 like the ant's target; the target is never pushed (no contact,
-#   horizontal slides, zero start velocity), so this cannot change any trajectory.
-# - Not a deviation but worth knowing: cheetah's goal is fixed at x = 5 on every reset (as
-#   JaxGCRL), so it is the one task whose goal does not vary with the reset key.
-
-# DEVIATIONS FROM JAXGCRL, manipulation tasks:
-# - reward: sparse success for every task (the base). JaxGCRL's pusher_reacher (-|goal - tip|) and
-#   pusher2 (-sum obj-goal dist + 0.1*(-sum a^2) + 0.5*(-mean obj-tip dist)) were always dense;
-#   reacher/pusher had a never-enabled dense option (-dist / dist+0.1ctrl+0.5near); not ported.
-# - pusher_easy/hard, pusher_reacher, pusher2: success from the POST-step state (JaxGCRL measured
-#   the pre-step state, one step stale, ENVS.md §8.6).
-# - goal_reach_thresh added where JaxGCRL lacked it (§8.11): pusher_reacher 0.1, pusher2 0.1
-#   (per object), arm_grasp 1.0 on a normalised compound distance (see ArmGrasp).
-# - reacher/pusher*: default backend generalized (JaxGCRL's); mjx/spring/positional are
-#   accepted. On spring/positional we use JaxGCRL's/brax's 0.005x4 (reacher, gear 25) and
-#   0.001x50 (pusher, gear 20), so dt stays 0.02 / 0.05 on every backend.
-# - metrics are the base's {dist, success, success_easy}; JaxGCRL's reward_dist/ctrl/near and
-#   success_hard are not emitted; reset metrics are computed from the reset state (JaxGCRL: zeros).
-# - success_easy: JaxGCRL had none for reacher/pusher*; we use 2x the threshold (0.1 / 0.2).
-#   arm_* keep JaxGCRL's 0.3; arm_grasp keeps its (0.15, 0.05) compound rule.
-# - pusher2: the second goal's first coordinate gets its own random key (JaxGCRL reused g1's key,
-#   so both goals shared it, §8.8); success = both objects within 0.1 (as JaxGCRL), expressed as
-#   goal_distance = max of the two object-goal distances; success_easy = both within 0.2
-#   (JaxGCRL: a 0/1/2 count); spring/positional work (JaxGCRL's branch used a nonexistent sys.dt).
-# - pusher*: each goal body gets a z slide after its y, x slides (nq 12 / 17 instead of 11 / 15);
-#   reset and step leave it at 0 (no gravity, no contact), so observations are unchanged; it
-#   exists so `with_goal` can place a goal exactly (JaxGCRL's goal z was fixed).
-# - pusher: the goal's z (0.048 below the object) is KEPT, success uses the 3-D CoM distance as in
-#   JaxGCRL (effective xy threshold 0.0877); the "tip" is KEPT as the wrist-flex CoM (§8.7).
-# - arm_*: MJCF written from the facts with primitive geoms only; JaxGCRL's 49 OBJ meshes were
-#   visual-only (contype/conaffinity 0, no mass: every link has an explicit inertial), so they are
-#   replaced by one non-colliding, massless visual capsule per link. Same joints, inertials,
-#   actuators, equality, contact pairs, timestep 0.002 x 25, iterations 6 / ls 12, implicitfast,
-#   impratio 10 (binpick). Bodies are written already in brax-fused order (cube, goal_marker,
-#   link1..7, fingers; hand folded into link7), so plain MuJoCo and brax see the same model.
-# - arm_*: panda class defaults. JaxGCRL's brax fusion dropped `childclass="panda"` (§1.2, §8.9),
-#   so what actually trained had joints 1-7 with armature 0, damping 0 and joints 1, 3, 5, 7
-#   unlimited. We reproduce what ran (default); `panda_defaults=True` gives the intended
-#   Menagerie-style armature 0.1, damping 5, range +-2.8973 on all seven joints.
-# - arm_*: the servo gain/bias mismatch of actuators 3-7 (§8.18) is KEPT (what trained).
-# - arm_*: obs "gripper force" = 0.1*mean(qfrc_actuator of the two finger DoFs). JaxGCRL's
-#   push/binpick averaged qfrc_actuator[:-2] (7 arm servo forces and 12 zeros), a slicing bug;
-#   arm_grasp already used the finger DoFs.
-# - arm_*: the goal lives in the goal marker's qpos (JaxGCRL: info["goal"] plus a marker written
-#   after pipeline_init, so x lagged at reset). We write it before pipeline_init and re-pin the
-#   marker (qpos, zero qvel) after every step, so the observed goal is exact and x is consistent.
-# - arm_*: "eef" stays the link7 origin (flange), as in JaxGCRL (§8.9); x/xd lag q by one substep
-#   on MJX exactly as in JaxGCRL (§8.17).
-# - arm_*: episode_length = 1000 (what JaxGCRL's runner trained with); the classes' recommended
-#   values (100 reach/grasp, 150 push/binpick) are noted per class and not used.
-# - arm_grasp: initial finger vector fixed: 0.04 goes into both finger slides and 0 into the
-#   fingertip hinges (JaxGCRL put 0.04 into the left-fingertip hinge, §8.10); the width target is
-#   goal[6] (JaxGCRL indexed goal[9], which JAX clamps to goal[6]: same value); the goal is
-#   recomputed from the post-step cube after every step and stored in ghost DoFs (the marker's
-#   free joint plus 3 + 1 non-colliding gravcomp slides after the arm: nq 29, JaxGCRL 25; obs
-#   indices unchanged), so the obs goal is current (JaxGCRL's obs goal was one step stale) and
-#   `with_goal` can command any 7-D goal;
-#   the fingertip midpoint is compared with the goal's midpoint of the two fingertip targets,
-#   which equals the cube for the commanded goal (JaxGCRL: obs cube), so relabelled goals stay
-#   consistent. The fingertip bodies' inertial/hinge axis are not documented: ours are a 1 g
-#   point mass on a z hinge with range +-1e-4 (armature 0.1, damping 5) - UNVERIFIED.
-# - arm_*: actions are not clipped (as JaxGCRL); MuJoCo clamps each target to its ctrlrange.
 
 from __future__ import annotations
 
 import abc
 import contextlib
 import copy
+import dataclasses
 import functools
 import io
 import os
 import warnings
 import xml.etree.ElementTree as ET
-from typing import Callable, Dict, List, Sequence, Tuple
+from typing import Callable, Dict, List, NamedTuple, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -130,22 +48,57 @@ for _line in _chatter.getvalue().splitlines():
 warnings.filterwarnings("ignore", message="Brax System, piplines and environments are not actively")
 
 BACKENDS = ("mjx", "spring", "positional", "generalized")
-AUTO = "auto"  # a task's own default physics: the backend of JaxGCRL's published runs
+AUTO = "auto"  # a task's own default physics, `default_backend`
+
+
+def check_backend(task: str, backend: str, allowed: Sequence[str]) -> None:
+    """Every task refuses a backend it does not offer with this one message."""
+    if backend not in allowed:
+        raise ValueError(f"--backend {backend!r}: {task} offers {', '.join(allowed)} "
+                         f"(or auto, its default)")
+
+
+@dataclasses.dataclass(frozen=True)
+class Physics:
+    """How one backend runs a task family. timestep * n_frames (the agent's dt) is the same on
+    every backend of a family: brax's spring and positional pipelines need smaller timesteps,
+    and stronger motors (`gear`) to move the body as the other pipelines do."""
+
+    timestep: float | None  # None: the MJCF's own
+    n_frames: int
+    opt: Dict = dataclasses.field(default_factory=dict)  # more `sys` settings, e.g. the solver
+    gear: float | Tuple[float, ...] | None = None  # replaces every actuator's gear
+
+    def settings(self) -> Dict:
+        return {**({"opt.timestep": self.timestep} if self.timestep else {}), **self.opt}
+
+
+def mjx_fast_opt(iterations: int, ls_iterations: int) -> Dict:
+    """MJX's Newton solver cut to a few iterations, Euler damping off: fast enough for thousands
+    of parallel bodies. The flag is set by name because its value differs between versions."""
+    return {
+        "opt.solver": mujoco.mjtSolver.mjSOL_NEWTON,
+        "opt.iterations": iterations,
+        "opt.ls_iterations": ls_iterations,
+        "opt.disableflags": int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP),
+    }
 
 
 class GoalEnv(Env):
-    """Shared goal-env logic: observation layout, distance, success, sparse reward."""
+    """The goal-env contract of every task: observation layout, distance, success, reward."""
 
     name: str = ""
     state_dim: int
     goal_indices: Tuple[int, ...]
     goal_reach_thresh: float
     success_easy_thresh: float
-    episode_length: int = 1000  # JaxGCRL trains every task with 1000-step episodes
+    episode_length: int = 1000
     goal_qpos: slice = slice(-2, None)  # where a target body on slide joints holds the goal
     goal_varies: bool = True  # False for a task whose goal is the same on every reset (cheetah)
+    healthy_z_range: Tuple[float, float] | None = None  # torso heights outside it end the episode
     energy: str = "norm"  # the paper's per-family choice (Appendix D.1), used by --energy auto
-    default_backend: str = "mjx"  # JaxGCRL's default physics for the task, used by --backend auto
+    default_backend: str = "mjx"  # the physics of --backend auto
+    physics: Dict[str, Physics | None]  # the backends the task offers, and how each runs it
 
     # --- what a task defines -------------------------------------------------------------
     @abc.abstractmethod
@@ -159,9 +112,6 @@ class GoalEnv(Env):
     @abc.abstractmethod
     def _obs(self, ps) -> jax.Array:
         """concat(state, goal) from the physics state."""
-
-    def _terminated(self, ps) -> jax.Array:
-        return jnp.zeros((), bool)
 
     # --- shared ------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
@@ -180,6 +130,13 @@ class GoalEnv(Env):
 
     def goal_distance(self, obs: jax.Array) -> jax.Array:
         return jnp.linalg.norm(self.achieved_goal(obs) - obs[..., self.state_dim:], axis=-1)
+
+    def _terminated(self, ps) -> jax.Array:
+        if self.healthy_z_range is None:
+            return jnp.zeros((), bool)
+        z = ps.x.pos[0, 2]  # link 0 is the torso
+        lo, hi = self.healthy_z_range
+        return (z < lo) | (z > hi)
 
     def _state(self, ps) -> State:
         obs = self._obs(ps).astype(jnp.float32)
@@ -202,7 +159,7 @@ class GoalEnv(Env):
 def _mujoco_warnings_dropped(prefix: str):
     """MuJoCo's warnings that start with `prefix` are dropped, any other is printed as MuJoCo
     prints it. (brax's half_cheetah.xml uses settotalmass, which MuJoCo 4 calls deprecated: a
-    user can do nothing about it, and the model it compiles is the one JaxGCRL trained on.)"""
+    user can do nothing about it, and the model it compiles is the task's.)"""
     previous = mujoco.get_mju_user_warning()
     mujoco.set_mju_user_warning(lambda msg: None if msg.startswith(prefix) else print(f"WARNING: {msg}"))
     try:
@@ -212,16 +169,21 @@ def _mujoco_warnings_dropped(prefix: str):
 
 
 class PhysicsGoalEnv(GoalEnv, PipelineEnv):
-    """A GoalEnv whose physics is a brax pipeline (MJX by default) built from MJCF."""
+    """A GoalEnv on a brax pipeline built from MJCF, run as its family's `physics[backend]`."""
 
-    def __init__(self, xml: str, backend: str, n_frames: int, opt: Dict | None = None):
-        if backend not in BACKENDS:
-            raise ValueError(f"--backend {backend!r}: choose one of {BACKENDS}")
+    reset_noise_scale: float = 0.1
+
+    def __init__(self, xml: str, backend: str):
+        check_backend(self.name or type(self).__name__, backend, tuple(self.physics))
+        physics = self.physics[backend]
         with _mujoco_warnings_dropped("compiler attribute 'settotalmass' is deprecated"):
-            sys = mjcf.loads(xml)  # brax's loader fuses joint-less bodies, as JaxGCRL's models are
-        if opt:
-            sys = sys.tree_replace(opt)
-        PipelineEnv.__init__(self, sys, backend=backend, n_frames=n_frames)
+            sys = mjcf.loads(xml)  # brax's loader fuses every joint-less body into its parent
+        if physics.settings():
+            sys = sys.tree_replace(physics.settings())
+        if physics.gear is not None:
+            gear = jnp.broadcast_to(jnp.asarray(physics.gear, jnp.float32), sys.actuator.gear.shape)
+            sys = sys.replace(actuator=sys.actuator.replace(gear=gear))
+        PipelineEnv.__init__(self, sys, backend=backend, n_frames=physics.n_frames)
 
     def _step_physics(self, ps, action):
         return self.pipeline_step(ps, action)
@@ -230,23 +192,58 @@ class PhysicsGoalEnv(GoalEnv, PipelineEnv):
     def action_size(self) -> int:
         return self.sys.act_size()
 
+    def _noisy_init(self, rng):
+        """init_q + U(-s, s) on every coordinate and qd ~ N(0, s^2), s = reset_noise_scale."""
+        k_q, k_qd = jax.random.split(rng)
+        s = self.reset_noise_scale
+        q = self.sys.init_q + jax.random.uniform(k_q, (self.sys.q_size(),), minval=-s, maxval=s)
+        qd = s * jax.random.normal(k_qd, (self.sys.qd_size(),))
+        return q, qd
 
-def mjx_fast_opt(iterations: int, ls_iterations: int) -> Dict:
-    """JaxGCRL's MJX solver settings: Newton, few iterations, Euler damping off (set by name:
-    the flag's value changed between MuJoCo versions)."""
-    return {
-        "opt.solver": mujoco.mjtSolver.mjSOL_NEWTON,
-        "opt.iterations": iterations,
-        "opt.ls_iterations": ls_iterations,
-        "opt.disableflags": int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP),
-    }
+    def _link_com(self, ps, i: int) -> jax.Array:
+        """World CoM of brax link i (= MuJoCo xipos[i+1]) on every backend."""
+        off = self.sys.link.inertia.transform.pos[i]
+        return ps.x.pos[i] + brax_math.rotate(off, ps.x.rot[i])
+
+
+def brax_asset(name: str) -> str:
+    import brax.envs
+
+    return os.path.join(os.path.dirname(brax.envs.__file__), "assets", name)
+
+
+def _target_body(z: float, size: float, r: float, axes: str = "xy") -> str:
+    """The body that carries the goal: a non-colliding sphere on slides (one per axis), never
+    pushed, so its joints need no armature, damping or stiffness."""
+    joints = "".join(
+        f'<joint name="target_{a}" type="slide" axis="{v}" range="-{r} {r}" armature="0" '
+        f'damping="0" stiffness="0"/>'
+        for a, v in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")) if a in axes)
+    return (f'<body name="target" pos="0 0 {z}">{joints}'
+            f'<geom name="target_geom" type="sphere" size="{size}" mass="1" contype="0" '
+            f'conaffinity="0" rgba="1 0 0 1"/></body>')
+
+
+def _circle(rng: jax.Array, radius) -> jax.Array:
+    """A point drawn uniformly on the circle of `radius` around the origin."""
+    theta = jax.random.uniform(rng, (), maxval=2 * jnp.pi)
+    return radius * jnp.array([jnp.cos(theta), jnp.sin(theta)])
+
+
+def _pick(rng: jax.Array, cells: jax.Array) -> jax.Array:
+    """A uniformly drawn row of `cells` (the maze's start / goal / ball cells, world xy)."""
+    return cells[jax.random.randint(rng, (), 0, cells.shape[0])]
 
 
 # ---------------------------------------------------------------------------------------
 # A point mass reaching a 2-D goal: analytic, no XML, learns in seconds on CPU.
 # ---------------------------------------------------------------------------------------
 class PointMass(GoalEnv):
-    """x'' = a with velocity damping; state (x, y, vx, vy), goal (gx, gy) in [-1, 1]^2."""
+    """`point_mass`: x'' = a with velocity damping in the plane; actions (2) in [-1, 1].
+
+    Observation (6): [0:2] position, [2:4] velocity, [4:6] goal. Start and goal are drawn in
+    [-1, 1]^2. Goal: the position (obs[0:2]). Success: ||position - goal|| < 0.1 (easy: 0.3).
+    Episode: 50 steps. No physics engine: `--backend` mjx is accepted and means the same."""
 
     name = "point_mass"
     state_dim = 4
@@ -257,10 +254,10 @@ class PointMass(GoalEnv):
     energy = "norm"
     dt = 0.1
     backend = default_backend = "analytic"
+    physics = {"analytic": None, "mjx": None}  # no engine: either name means the step below
 
     def __init__(self, backend: str = "analytic"):
-        if backend not in ("analytic", "mjx"):
-            raise ValueError(f"--backend {backend!r}: point_mass is analytic (no physics engine)")
+        check_backend(self.name, backend, tuple(self.physics))
 
     @property
     def action_size(self) -> int:
@@ -282,152 +279,6 @@ class PointMass(GoalEnv):
 
     def with_goal(self, state, goal):
         return self._state({**state.pipeline_state, "goal": goal})
-
-
-# ---------------------------------------------------------------------------------------
-# The ant family (JaxGCRL's ant.xml = brax's ant plus a `target` body carrying the goal).
-# ---------------------------------------------------------------------------------------
-ANT_INIT_QPOS = [0, 0, 0.55, 1, 0, 0, 0, 0, 1, 0, -1, 0, -1, 0, 1]
-ANT_BACKEND_FRAMES = {  # (timestep, n_frames) as JaxGCRL: dt = 0.05 on every backend
-    "mjx": (0.01, 5), "generalized": (0.01, 5), "spring": (0.005, 10), "positional": (0.005, 10)}
-
-
-def brax_asset(name: str) -> str:
-    import brax.envs
-
-    return os.path.join(os.path.dirname(brax.envs.__file__), "assets", name)
-
-
-def ant_xml(
-    *,
-    floor_size: float = 150.0,
-    target_range: float = 20.0,
-    collide_torso: bool = False,
-    collide_aux: bool = False,
-    bodies_before_target: Sequence[str] = (),
-    world_geoms: Sequence[str] = (),
-    extra_init_qpos: Sequence[float] = (),
-    default_density: float | None = None,
-    default_solimp: str | None = None,
-    torso_contype: int | None = None,
-) -> str:
-    """JaxGCRL's ant MJCF family, built from brax's packaged ant.xml.
-
-    bodies_before_target: MJCF `<body>` strings inserted before the target (ball, block);
-    world_geoms: static `<geom>` strings (maze walls). The target is always the last body."""
-    root = ET.parse(brax_asset("ant.xml")).getroot()
-    worldbody = root.find("worldbody")
-    init = root.find("custom/numeric[@name='init_qpos']")
-    init.set("data", " ".join(str(v) for v in [*ANT_INIT_QPOS, *extra_init_qpos, 0, 0]))
-    floor = worldbody.find("geom[@name='floor']")
-    floor.set("size", f"{floor_size} {floor_size} 40")
-    geom_default = root.find("default/geom")
-    if default_density is not None:
-        geom_default.set("density", str(default_density))
-    if default_solimp is not None:
-        geom_default.set("solimp", default_solimp)
-    torso = worldbody.find("body[@name='torso']")
-    if collide_torso:
-        torso.find("geom[@name='torso_geom']").set("conaffinity", "1")
-    if torso_contype is not None:
-        torso.find("geom[@name='torso_geom']").set("contype", str(torso_contype))
-    for geom in torso.iter("geom"):
-        name = geom.get("name", "")
-        if collide_aux and name.startswith("aux_"):
-            geom.set("conaffinity", "1")
-        if name.endswith("foot_geom") and (collide_torso or collide_aux):
-            geom.set("conaffinity", "1")
-    for g in world_geoms:
-        worldbody.append(ET.fromstring(g))
-    for b in bodies_before_target:
-        worldbody.append(ET.fromstring(b))
-    r = target_range
-    worldbody.append(ET.fromstring(
-        f'<body name="target" pos="0 0 0.01">'
-        f'<joint name="target_x" type="slide" axis="1 0 0" range="-{r} {r}" armature="0" damping="0" stiffness="0"/>'
-        f'<joint name="target_y" type="slide" axis="0 1 0" range="-{r} {r}" armature="0" damping="0" stiffness="0"/>'
-        f'<geom name="target_geom" type="sphere" size="0.9" mass="1" contype="0" conaffinity="0" rgba="1 0 0 1"/>'
-        f'</body>'))
-    return ET.tostring(root, encoding="unicode")
-
-
-def _use_gear(env, backend: str, backends: Sequence[str], gear) -> None:
-    """JaxGCRL's stronger motors for brax's maximal-coordinate pipelines (ENVS.md §1.4)."""
-    if backend in backends:
-        g = jnp.broadcast_to(jnp.asarray(gear, jnp.float32), env.sys.actuator.gear.shape)
-        env.sys = env.sys.replace(actuator=env.sys.actuator.replace(gear=g))
-
-
-class AntBase(PhysicsGoalEnv):
-    """Shared ant logic (JaxGCRL §3.1): reset noise, health termination, observation of the
-    ant's own qpos[:15] and qvel[:14], then task-specific extras and the goal."""
-
-    energy = "norm"
-    default_backend = "spring"
-    goal_reach_thresh = 0.5
-    success_easy_thresh = 2.0
-    healthy_z_range = (0.2, 1.0)
-    reset_noise_scale = 0.1
-    mjx_solver = (1, 4)  # Newton iterations, line-search iterations
-
-    def __init__(self, xml: str, backend: str = "mjx"):
-        if backend not in ANT_BACKEND_FRAMES:
-            raise ValueError(f"--backend {backend!r}: choose one of {tuple(ANT_BACKEND_FRAMES)}")
-        timestep, n_frames = ANT_BACKEND_FRAMES[backend]
-        opt = {"opt.timestep": timestep}
-        if backend == "mjx":
-            opt.update(mjx_fast_opt(*self.mjx_solver))
-        super().__init__(xml, backend, n_frames, opt)
-        _use_gear(self, backend, ("positional",), 200.0)  # as JaxGCRL: positional gears 200
-
-    def _noisy_init(self, rng):
-        k_q, k_qd = jax.random.split(rng)
-        s = self.reset_noise_scale
-        q = self.sys.init_q + jax.random.uniform(k_q, (self.sys.q_size(),), minval=-s, maxval=s)
-        qd = s * jax.random.normal(k_qd, (self.sys.qd_size(),))
-        return q, qd
-
-    def _terminated(self, ps):
-        z = ps.x.pos[0, 2]
-        lo, hi = self.healthy_z_range
-        return (z < lo) | (z > hi)
-
-    def _ant_obs(self, ps):
-        return [ps.q[:15], ps.qd[:14]]
-
-
-class Ant(AntBase):
-    """`ant`: reach a goal on a circle of radius 10 around the start (JaxGCRL §3.2)."""
-
-    name = "ant"
-    state_dim = 29
-    goal_indices = (0, 1)
-    goal_distance_radius = 10.0
-
-    def __init__(self, backend: str = "mjx"):
-        super().__init__(ant_xml(), backend)
-
-    def _reset_physics(self, rng):
-        k_init, k_goal = jax.random.split(rng)
-        q, qd = self._noisy_init(k_init)
-        theta = jax.random.uniform(k_goal, (), maxval=2 * jnp.pi)
-        goal = self.goal_distance_radius * jnp.array([jnp.cos(theta), jnp.sin(theta)])
-        q = q.at[-2:].set(goal)
-        qd = qd.at[-2:].set(0.0)
-        return self.pipeline_init(q, qd)
-
-    def _obs(self, ps):
-        return jnp.concatenate([*self._ant_obs(ps), ps.x.pos[-1, :2]])
-
-
-def _pick(rng: jax.Array, cells: jax.Array) -> jax.Array:
-    """A uniformly drawn row of `cells` (the maze's start / goal / ball cells, world xy)."""
-    return cells[jax.random.randint(rng, (), 0, cells.shape[0])]
-
-
-def _circle(rng: jax.Array, radius) -> jax.Array:
-    theta = jax.random.uniform(rng, (), maxval=2 * jnp.pi)
-    return radius * jnp.array([jnp.cos(theta), jnp.sin(theta)])
 
 
 # ---------------------------------------------------------------------------------------
@@ -535,13 +386,68 @@ def _layout(table: Dict[str, str], name: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------
-# The ant family on AntBase (ENVS.md §3.1-3.7).
+# The ant family: brax's ant (8 hinge joints, actions (8) in [-1, 1]) with a `target` body
+# carrying the goal, the ball, the block, maze walls; and the simple maze's point mass.
 # ---------------------------------------------------------------------------------------
+ANT_INIT_QPOS = [0, 0, 0.55, 1, 0, 0, 0, 0, 1, 0, -1, 0, -1, 0, 1]  # torso z 0.55, legs bent
+ANT_PHYSICS = {
+    "mjx": Physics(0.01, 5, mjx_fast_opt(1, 4)),
+    "generalized": Physics(0.01, 5),
+    "spring": Physics(0.005, 10),
+    "positional": Physics(0.005, 10, gear=200.0),
+}
+ANT_PUSH_PHYSICS = {"mjx": Physics(0.01, 5, mjx_fast_opt(4, 8))}  # its 0.2 g block needs 4 iterations
+
+
+def ant_xml(
+    *,
+    floor_size: float = 150.0,
+    target_range: float = 20.0,
+    collide_torso: bool = False,
+    collide_aux: bool = False,
+    bodies_before_target: Sequence[str] = (),
+    world_geoms: Sequence[str] = (),
+    extra_init_qpos: Sequence[float] = (),
+    torso_z: float = 0.55,
+    default_density: float | None = None,
+    default_solimp: str | None = None,
+    torso_contype: int | None = None,
+) -> str:
+    """brax's packaged ant.xml with a larger floor, collision switches and a target body.
+
+    bodies_before_target: MJCF `<body>` strings inserted before the target (ball, block);
+    world_geoms: static `<geom>` strings (maze walls). The target is always the last body."""
+    root = ET.parse(brax_asset("ant.xml")).getroot()
+    worldbody = root.find("worldbody")
+    init = [*ANT_INIT_QPOS[:2], torso_z, *ANT_INIT_QPOS[3:], *extra_init_qpos, 0, 0]
+    root.find("custom/numeric[@name='init_qpos']").set("data", " ".join(str(v) for v in init))
+    worldbody.find("geom[@name='floor']").set("size", f"{floor_size} {floor_size} 40")
+    geom_default = root.find("default/geom")
+    if default_density is not None:
+        geom_default.set("density", str(default_density))
+    if default_solimp is not None:
+        geom_default.set("solimp", default_solimp)
+    torso = worldbody.find("body[@name='torso']")
+    if collide_torso:
+        torso.find("geom[@name='torso_geom']").set("conaffinity", "1")
+    if torso_contype is not None:
+        torso.find("geom[@name='torso_geom']").set("contype", str(torso_contype))
+    for geom in torso.iter("geom"):
+        name = geom.get("name", "")
+        if collide_aux and name.startswith("aux_"):
+            geom.set("conaffinity", "1")
+        if name.endswith("foot_geom") and (collide_torso or collide_aux):
+            geom.set("conaffinity", "1")
+    for element in [*world_geoms, *bodies_before_target, _target_body(0.01, 0.9, target_range)]:
+        worldbody.append(ET.fromstring(element))
+    return ET.tostring(root, encoding="unicode")
+
+
 def _ball_body() -> str:
-    """The 'ball' of ant_ball: two r=0.5 spheres (one massive but non-colliding, density 1; one
-    colliding, density 0.1: 0.57596 kg in all) on x/y slides at a fixed height of 0.5; the
-    slides keep the default armature 1."""
-    slide = ('<joint name="obj_slide{a}" type="slide" axis="{v}" range="-100 100" damping="0"/>')
+    """The ball of ant_ball: two r=0.5 spheres (one massive but non-colliding, density 1; one
+    colliding, density 0.1: 0.57596 kg in all) on x/y slides at a fixed height of 0.5, so it
+    slides like a puck; the slides keep the default armature 1."""
+    slide = '<joint name="obj_slide{a}" type="slide" axis="{v}" range="-100 100" damping="0"/>'
     return ('<body name="object" pos="0 0 0.5">'
             + slide.format(a="x", v="1 0 0") + slide.format(a="y", v="0 1 0")
             + '<geom name="object_mass" type="sphere" size="0.5" density="1" contype="0" '
@@ -551,112 +457,14 @@ def _ball_body() -> str:
               '</body>')
 
 
-class AntRandomStart(Ant):
-    """`ant_random_start`: as `ant`, but the torso starts on a radius-10 circle around the goal."""
-
-    name = "ant_random_start"
-
-    def __init__(self, backend: str = "mjx"):
-        super().__init__(backend)
-
-    def _reset_physics(self, rng):
-        k_init, k_goal, k_start = jax.random.split(rng, 3)
-        q, qd = self._noisy_init(k_init)
-        goal = _circle(k_goal, self.goal_distance_radius)
-        start = goal + _circle(k_start, self.goal_distance_radius)
-        q = q.at[:2].set(start).at[-2:].set(goal)
-        qd = qd.at[-2:].set(0.0)
-        return self.pipeline_init(q, qd)
-
-
-class AntBall(AntBase):
-    """`ant_ball` (Ant Soccer): push the ball onto a goal 5 m away (ENVS.md §3.3)."""
-
-    name = "ant_ball"
-    state_dim = 31
-    goal_indices = (29, 30)  # ball xy
-    goal_radius = 5.0
-
-    def __init__(self, backend: str = "mjx", world_geoms: Sequence[str] = ()):
-        xml = ant_xml(target_range=100.0, collide_torso=True, bodies_before_target=[_ball_body()],
-                      extra_init_qpos=[0, 0], world_geoms=world_geoms)
-        super().__init__(xml, backend)
-
-    def _draw_ball_goal(self, rng) -> Tuple[jax.Array, jax.Array]:
-        k_goal, k_ball = jax.random.split(rng)
-        goal = _circle(k_goal, self.goal_radius)
-        ball = 0.2 * goal + _circle(k_ball, 1.0)  # fixed: offset uses the ball's own angle
-        return ball, goal
-
-    def _reset_physics(self, rng):
-        k_init, k_start, k_draw = jax.random.split(rng, 3)
-        q, qd = self._noisy_init(k_init)
-        q = self._place_start(k_start, q)
-        ball, goal = self._draw_ball_goal(k_draw)
-        q = q.at[-4:].set(jnp.concatenate([ball, goal]))
-        qd = qd.at[-4:].set(0.0)
-        return self.pipeline_init(q, qd)
-
-    def _place_start(self, rng, q):
-        return q
-
-    def _obs(self, ps):
-        return jnp.concatenate([*self._ant_obs(ps), ps.x.pos[-2, :2], ps.x.pos[-1, :2]])
-
-
-class AntMaze(AntBase):
-    """`ant_{u,big,hardest}_maze`: reach a goal cell of a maze of 4 m blocks (ENVS.md §3.5)."""
-
-    state_dim = 29
-    goal_indices = (0, 1)
-    maze_scale = 4.0
-
-    def __init__(self, layout: str = "u_maze", backend: str = "mjx"):
-        self.maze = Maze(_layout(MAZE_LAYOUTS, layout), self.maze_scale)
-        self.name = f"ant_{layout}"
-        xml = ant_xml(floor_size=300.0, target_range=100.0, collide_torso=True, collide_aux=True,
-                      world_geoms=self.maze.wall_geoms())
-        super().__init__(xml, backend)
-
-    def _reset_physics(self, rng):
-        k_init, k_start, k_goal = jax.random.split(rng, 3)
-        q, qd = self._noisy_init(k_init)
-        q = q.at[:2].set(_pick(k_start, self.maze.starts))  # no sub-cell noise, as JaxGCRL
-        q = q.at[-2:].set(_pick(k_goal, self.maze.goals))
-        qd = qd.at[-2:].set(0.0)
-        return self.pipeline_init(q, qd)
-
-    def _obs(self, ps):
-        return jnp.concatenate([*self._ant_obs(ps), ps.x.pos[-1, :2]])
-
-
-class AntBallMaze(AntBall):
-    """`ant_ball_{u,big}_maze`: push the ball from a ball cell to a goal cell (ENVS.md §3.6)."""
-
-    goal_indices = (29, 30)  # fixed: JaxGCRL has (28, 29)
-    maze_scale = 4.0
-
-    def __init__(self, layout: str = "big_maze", backend: str = "mjx"):
-        self.maze = Maze(_layout(ANT_BALL_MAZE_LAYOUTS, layout), self.maze_scale)
-        self.name = f"ant_ball_{layout}"
-        super().__init__(backend, world_geoms=self.maze.wall_geoms())
-
-    def _draw_ball_goal(self, rng):
-        k_goal, k_ball = jax.random.split(rng)
-        return _pick(k_ball, self.maze.balls), _pick(k_goal, self.maze.goals)
-
-    def _place_start(self, rng, q):
-        return q.at[:2].set(_pick(rng, self.maze.starts))
-
-
-# ant_push (ENVS.md §3.7): seven static walls around a light movable block.
-ANT_PUSH_WALLS = (  # (centre, half-size)
+ANT_PUSH_WALLS = (  # (centre, half-size) of the seven static walls around the block
     ((-4, 20, 2), (8, 8, 2)), ((8, 24, 2), (4, 4, 2)), ((20, 20, 2), (8, 8, 2)),
     ((-8, 4, 2), (4, 8, 2)), ((24, 8, 2), (4, 4, 2)), ((20, -4, 2), (8, 8, 2)),
     ((0, -8, 2), (12, 4, 2)))
 
 
 def ant_push_xml() -> str:
+    """The ant among seven walls, a light block (0.2 g, on x/y/z slides) in front of the goal."""
     walls = [f'<geom name="wall_{k}" type="box" pos="{" ".join(map(str, c))}" '
              f'size="{" ".join(map(str, h))}" contype="0" conaffinity="1" rgba="0.7 0.5 0.3 1"/>'
              for k, (c, h) in enumerate(ANT_PUSH_WALLS)]
@@ -667,55 +475,9 @@ def ant_push_xml() -> str:
                                                               ("z", "0 0 1")))
                + '<geom name="movable_geom" type="box" size="3.6 3.6 1.8" mass="0.0002" '
                  'contype="1" conaffinity="1" rgba="0.9 0.9 0.1 1"/></body>')
-    xml = ant_xml(default_density=40.0, default_solimp="0.995 0.995 0.01", torso_contype=1,
-                  world_geoms=walls, bodies_before_target=[movable], extra_init_qpos=[0, 0, 0])
-    root = ET.fromstring(xml)
-    init = root.find("custom/numeric[@name='init_qpos']")
-    values = init.get("data").split()
-    values[2] = "0.75"  # ant_push starts the torso at z = 0.75, not 0.55
-    init.set("data", " ".join(values))
-    return ET.tostring(root, encoding="unicode")
-
-
-class AntPush(AntBase):
-    """`ant_push`: push the block out of the way to reach a goal behind it (mjx only)."""
-
-    name = "ant_push"
-    state_dim = 31
-    goal_indices = (0, 1)  # torso xy
-    mjx_solver = (4, 8)
-    default_backend = "mjx"
-
-    def __init__(self, backend: str = "mjx"):
-        if backend != "mjx":
-            raise ValueError(f"--backend {backend!r}: ant_push runs only on --backend mjx "
-                             f"(its 0.0002 kg block is stable only there, as in JaxGCRL)")
-        super().__init__(ant_push_xml(), backend)
-
-    def _reset_physics(self, rng):
-        k_init, k_perm, k_off = jax.random.split(rng, 3)
-        q, qd = self._noisy_init(k_init)
-        qd = qd.at[-5:].set(0.0)  # fixed: movable x, y, z and target (JaxGCRL: qd[-4:])
-        goal = jax.random.permutation(k_perm, jnp.array([16.0, 8.0]))
-        goal = goal + jax.random.uniform(k_off, (2,), minval=0.0, maxval=2.0)
-        q = q.at[-2:].set(goal)
-        return self.pipeline_init(q, qd)
-
-    def _obs(self, ps):
-        return jnp.concatenate([*self._ant_obs(ps), ps.x.pos[-2, :2], ps.x.pos[-1, :2]])
-
-
-# ---------------------------------------------------------------------------------------
-# The simple maze: a floating r=0.25 ball on x/y slides (ENVS.md §3.8).
-# ---------------------------------------------------------------------------------------
-def _target_body(z: float, size: float, r: float, axes: str = "xy") -> str:
-    joints = "".join(
-        f'<joint name="target_{a}" type="slide" axis="{v}" range="-{r} {r}" armature="0" '
-        f'damping="0" stiffness="0"/>'
-        for a, v in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")) if a in axes)
-    return (f'<body name="target" pos="0 0 {z}">{joints}'
-            f'<geom name="target_geom" type="sphere" size="{size}" mass="1" contype="0" '
-            f'conaffinity="0" rgba="1 0 0 1"/></body>')
+    return ant_xml(default_density=40.0, default_solimp="0.995 0.995 0.01", torso_contype=1,
+                   world_geoms=walls, bodies_before_target=[movable], extra_init_qpos=[0, 0, 0],
+                   torso_z=0.75)
 
 
 def simple_maze_xml(world_geoms: Sequence[str]) -> str:
@@ -739,35 +501,216 @@ def simple_maze_xml(world_geoms: Sequence[str]) -> str:
     act = root.find("actuator")
     for m in list(act):
         act.remove(m)
-    for a in ("x", "y"):  # no ctrlrange: ctrl is unlimited, as in JaxGCRL
+    for a in ("x", "y"):  # no ctrlrange: the force is the action times the gear, unclipped
         act.append(ET.fromstring(f'<motor name="move_{a}" joint="obj_slide{a}" gear="5" '
                                  f'ctrllimited="false"/>'))
     return ET.tostring(root, encoding="unicode")
 
 
-class SimpleMaze(AntMaze):
-    """`simple_{u,big,hardest}_maze`: steer a point mass (x'' ~ force) to a goal cell. It shares
-    the ant maze's reset and the ant's backends, solver settings, reset noise and (always
-    satisfied) health rule."""
+class AntBase(PhysicsGoalEnv):
+    """What the ant tasks share: physics, reset noise, the health rule, the ant's observation."""
 
-    state_dim = 4
+    physics = ANT_PHYSICS
+    energy = "norm"
+    default_backend = "spring"
+    goal_reach_thresh = 0.5
+    success_easy_thresh = 2.0
+    healthy_z_range = (0.2, 1.0)
+    tracked = (-1,)  # the links whose xy follows the ant's qpos and qvel: ball or block, target
+
+    def _obs(self, ps):
+        return jnp.concatenate([ps.q[:15], ps.qd[:14], *(ps.x.pos[i, :2] for i in self.tracked)])
+
+    def _reset_with(self, q, qd, tail):
+        """The physics state with the trailing DoFs (ball, goal) placed at `tail`, at rest."""
+        n = tail.shape[0]
+        return self.pipeline_init(q.at[-n:].set(tail), qd.at[-n:].set(0.0))
+
+
+class Ant(AntBase):
+    """`ant`: walk the torso to a goal 10 m away.
+
+    Observation (31): [0:15] ant qpos (torso xyz, torso quaternion wxyz, 8 joint angles),
+    [15:29] ant qvel (torso linear velocity in the world frame, angular velocity in the body
+    frame, 8 joint velocities), [29:31] goal xy.
+    Goal: torso xy (obs[0:2]), drawn on the circle of radius 10 around the start (the origin).
+    Success: ||torso xy - goal|| < 0.5 (easy: 2). Episode: 1000 steps, ended early when the
+    torso's height leaves [0.2, 1.0]."""
+
+    name = "ant"
+    state_dim = 29
+    goal_indices = (0, 1)
+    goal_distance_radius = 10.0
+
+    def __init__(self, backend: str = "mjx"):
+        super().__init__(ant_xml(), backend)
+
+    def _reset_physics(self, rng):
+        k_init, k_goal = jax.random.split(rng)
+        q, qd = self._noisy_init(k_init)
+        return self._reset_with(q, qd, _circle(k_goal, self.goal_distance_radius))
+
+
+class AntRandomStart(Ant):
+    """`ant_random_start`: as `ant`, with the goal on the circle of radius 10 around the origin
+    and the start on the circle of radius 10 around the goal. Observation (31), goal, success
+    and episode as `ant`."""
+
+    name = "ant_random_start"
+
+    def _reset_physics(self, rng):
+        k_init, k_goal, k_start = jax.random.split(rng, 3)
+        q, qd = self._noisy_init(k_init)
+        goal = _circle(k_goal, self.goal_distance_radius)
+        start = goal + _circle(k_start, self.goal_distance_radius)
+        return self._reset_with(q.at[:2].set(start), qd, goal)
+
+
+class AntBall(AntBase):
+    """`ant_ball` (ant soccer): push the ball onto a goal 5 m away.
+
+    Observation (33): [0:29] as `ant`, [29:31] ball xy, [31:33] goal xy.
+    Goal: ball xy (obs[29:31]), drawn on the circle of radius 5; the ball starts on the unit
+    circle around 0.2 * goal. Success: ||ball - goal|| < 0.5 (easy: 2). Episode: 1000 steps,
+    ended early when the torso's height leaves [0.2, 1.0]."""
+
+    name = "ant_ball"
+    state_dim = 31
+    goal_indices = (29, 30)  # ball xy
+    tracked = (-2, -1)
+    goal_radius = 5.0
+
+    def __init__(self, backend: str = "mjx", world_geoms: Sequence[str] = ()):
+        xml = ant_xml(target_range=100.0, collide_torso=True, bodies_before_target=[_ball_body()],
+                      extra_init_qpos=[0, 0], world_geoms=world_geoms)
+        super().__init__(xml, backend)
+
+    def _draw_ball_goal(self, rng) -> Tuple[jax.Array, jax.Array]:
+        k_goal, k_ball = jax.random.split(rng)
+        goal = _circle(k_goal, self.goal_radius)
+        return 0.2 * goal + _circle(k_ball, 1.0), goal
+
+    def _place_start(self, rng, q):
+        return q
+
+    def _reset_physics(self, rng):
+        k_init, k_start, k_draw = jax.random.split(rng, 3)
+        q, qd = self._noisy_init(k_init)
+        q = self._place_start(k_start, q)
+        ball, goal = self._draw_ball_goal(k_draw)
+        return self._reset_with(q, qd, jnp.concatenate([ball, goal]))
+
+
+class AntMaze(AntBase):
+    """`ant_u_maze`, `ant_big_maze`, `ant_hardest_maze`: walk to a goal cell of a maze of 4 m
+    blocks (2 m tall; `MAZE_LAYOUTS`).
+
+    Observation (31): as `ant`. Goal: torso xy (obs[0:2]); the start is the maze's R cell and
+    the goal the centre of a G cell, both drawn uniformly. Success: ||torso xy - goal|| < 0.5
+    (easy: 2). Episode: 1000 steps, ended early when the torso's height leaves [0.2, 1.0]."""
+
+    state_dim = 29
+    goal_indices = (0, 1)
+    maze_scale = 4.0
+    prefix = "ant"
 
     def __init__(self, layout: str = "u_maze", backend: str = "mjx"):
         self.maze = Maze(_layout(MAZE_LAYOUTS, layout), self.maze_scale)
-        self.name = f"simple_{layout}"
-        AntBase.__init__(self, simple_maze_xml(self.maze.wall_geoms()), backend)
+        self.name = f"{self.prefix}_{layout}"
+        super().__init__(self._xml(), backend)
+
+    def _xml(self) -> str:
+        return ant_xml(floor_size=300.0, target_range=100.0, collide_torso=True, collide_aux=True,
+                       world_geoms=self.maze.wall_geoms())
+
+    def _reset_physics(self, rng):
+        k_init, k_start, k_goal = jax.random.split(rng, 3)
+        q, qd = self._noisy_init(k_init)
+        q = q.at[:2].set(_pick(k_start, self.maze.starts))  # the cell's centre, no offset
+        return self._reset_with(q, qd, _pick(k_goal, self.maze.goals))
+
+
+class SimpleMaze(AntMaze):
+    """`simple_u_maze`, `simple_big_maze`, `simple_hardest_maze`: steer a ball (r = 0.25, on
+    x/y slides, force = 5 * action, unclipped) to a goal cell of the ant's mazes.
+
+    Observation (6): [0:2] ball xy, [2:4] ball velocity, [4:6] goal xy. Goal: ball xy
+    (obs[0:2]); start and goal cells as `ant_u_maze`. Success: ||ball - goal|| < 0.5 (easy: 2).
+    Episode: 1000 steps. It shares the ant's physics, reset noise and health rule (the ball
+    rolls at height 0.75, inside [0.2, 1.0], so it never ends an episode)."""
+
+    state_dim = 4
+    prefix = "simple"
+
+    def _xml(self) -> str:
+        return simple_maze_xml(self.maze.wall_geoms())
 
     def _obs(self, ps):
         return jnp.concatenate([ps.q[:2], ps.qd[:2], ps.x.pos[-1, :2]])
 
 
+class AntBallMaze(AntBall):
+    """`ant_ball_u_maze`, `ant_ball_big_maze`: push the ball from a ball cell (B) to a goal
+    cell (G) of a maze of 4 m blocks (`ANT_BALL_MAZE_LAYOUTS`).
+
+    Observation (33): as `ant_ball`. Goal: ball xy (obs[29:31]); the ant starts at R, ball and
+    goal cells are drawn with independent keys. Success: ||ball - goal|| < 0.5 (easy: 2).
+    Episode: 1000 steps, ended early when the torso's height leaves [0.2, 1.0]."""
+
+    maze_scale = 4.0
+
+    def __init__(self, layout: str = "big_maze", backend: str = "mjx"):
+        self.maze = Maze(_layout(ANT_BALL_MAZE_LAYOUTS, layout), self.maze_scale)
+        self.name = f"ant_ball_{layout}"
+        super().__init__(backend, world_geoms=self.maze.wall_geoms())
+
+    def _draw_ball_goal(self, rng):
+        k_goal, k_ball = jax.random.split(rng)
+        return _pick(k_ball, self.maze.balls), _pick(k_goal, self.maze.goals)
+
+    def _place_start(self, rng, q):
+        return q.at[:2].set(_pick(rng, self.maze.starts))
+
+
+class AntPush(AntBase):
+    """`ant_push`: push a light block aside to reach the goal behind it (MJX only: the 0.2 g
+    block is unstable on brax's other pipelines).
+
+    Observation (33): [0:29] as `ant` (the torso starts at height 0.75), [29:31] block xy,
+    [31:33] goal xy. Goal: torso xy (obs[0:2]), at (16, 8) or (8, 16) plus U(0, 2)^2. Success:
+    ||torso xy - goal|| < 0.5 (easy: 2). Episode: 1000 steps, ended early when the torso's
+    height leaves [0.2, 1.0]."""
+
+    name = "ant_push"
+    state_dim = 31
+    goal_indices = (0, 1)  # torso xy
+    tracked = (-2, -1)
+    physics = ANT_PUSH_PHYSICS
+    default_backend = "mjx"
+
+    def __init__(self, backend: str = "mjx"):
+        super().__init__(ant_push_xml(), backend)
+
+    def _reset_physics(self, rng):
+        k_init, k_perm, k_off = jax.random.split(rng, 3)
+        q, qd = self._noisy_init(k_init)
+        qd = qd.at[-5:].set(0.0)  # block (x, y, z) and target start at rest
+        goal = jax.random.permutation(k_perm, jnp.array([16.0, 8.0]))
+        goal = goal + jax.random.uniform(k_off, (2,), minval=0.0, maxval=2.0)
+        q = q.at[-2:].set(goal)
+        return self.pipeline_init(q, qd)
+
+
 # ---------------------------------------------------------------------------------------
-# The humanoid (ENVS.md §3.9-3.10).
+# The humanoid: brax's humanoid (17 actuated joints, actions (17) in [-1, 1]) and a target.
 # ---------------------------------------------------------------------------------------
-HUMANOID_BACKEND_FRAMES = {  # (timestep, n_frames): dt = 0.015 on every backend
-    "mjx": (0.003, 5), "spring": (0.0015, 10), "positional": (0.0015, 10),
-    "generalized": (0.003, 5)}
-HUMANOID_SPRING_GEAR = [350.0] * 11 + [100.0] * 6
+HUMANOID_SPRING_GEAR = (350.0,) * 11 + (100.0,) * 6
+HUMANOID_PHYSICS = {
+    "mjx": Physics(0.003, 5, mjx_fast_opt(1, 4)),
+    "spring": Physics(0.0015, 10, gear=HUMANOID_SPRING_GEAR),
+    "positional": Physics(0.0015, 10, gear=HUMANOID_SPRING_GEAR),
+    "generalized": Physics(0.003, 5),
+}
 HUMANOID_TARGET_Z = 1.25  # about the standing torso height; the goal is (gx, gy, 1.25)
 
 
@@ -785,13 +728,22 @@ def humanoid_xml(*, floor_size: float = 150.0, target_range: float = 20.0,
     return ET.tostring(root, encoding="unicode")
 
 
-class Humanoid(PhysicsGoalEnv):
-    """`humanoid`: bring the torso within 0.5 m (3-D) of (gx, gy, 1.25), goal 1-5 m away.
+def _skew(v):
+    return jnp.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
-    Observation (271): qpos (26, with the target's slides), qvel (25), per-link inertia about
-    the total CoM in world frame + mass (12 x 10), per-link mass-weighted CoM velocity and
-    angular velocity (12 x 6), actuator joint forces clip(ctrl)*gear (25), then the goal
-    (gx, gy, 1.25). As in JaxGCRL the state part contains the goal (target q, target link)."""
+
+class Humanoid(PhysicsGoalEnv):
+    """`humanoid`: bring the torso within 0.5 m (3-D) of (gx, gy, 1.25), 1-5 m away.
+
+    Observation (271): [0:26] qpos (24 of the body, then the target's 2 slides), [26:51] qvel
+    (23 + 2), [51:171] per link (12, the target's last) its inertia about the total CoM in the
+    world frame (9) and its mass, [171:243] per link its mass-weighted CoM velocity (3) and
+    angular velocity (3), [243:268] joint forces of the actuators clip(ctrl) * gear (25),
+    [268:271] goal (gx, gy, 1.25). The state part holds the target too (its slides and link).
+    Goal: torso xyz (obs[0:3]); gx, gy at an angle drawn uniformly and a radius drawn uniformly
+    in [1, 5] (so near goals are denser); the body starts standing, at rest. Success: ||torso -
+    goal|| < 0.5 (easy: 2). Episode: 1000 steps, ended early when the torso's height leaves
+    [1, 2]. Actions in [-1, 1] are rescaled to the actuators' ctrlrange."""
 
     name = "humanoid"
     state_dim = 268
@@ -800,20 +752,12 @@ class Humanoid(PhysicsGoalEnv):
     success_easy_thresh = 2.0
     energy = "norm"
     default_backend = "spring"
+    physics = HUMANOID_PHYSICS
     healthy_z_range = (1.0, 2.0)
     goal_radius = (1.0, 5.0)
-    mjx_solver = (1, 4)
 
     def __init__(self, backend: str = "mjx", xml: str | None = None):
-        if backend not in HUMANOID_BACKEND_FRAMES:
-            raise ValueError(
-                f"--backend {backend!r}: choose one of {tuple(HUMANOID_BACKEND_FRAMES)}")
-        timestep, n_frames = HUMANOID_BACKEND_FRAMES[backend]
-        opt = {"opt.timestep": timestep}
-        if backend == "mjx":
-            opt.update(mjx_fast_opt(*self.mjx_solver))
-        super().__init__(xml or humanoid_xml(), backend, n_frames, opt)
-        _use_gear(self, backend, ("spring", "positional"), HUMANOID_SPRING_GEAR)
+        super().__init__(xml or humanoid_xml(), backend)
         start = self.sys.q_size() + self.sys.qd_size() + 16 * self.sys.num_links()  # = 243
         self._tau_slice = slice(start, start + self.sys.qd_size())
 
@@ -838,18 +782,18 @@ class Humanoid(PhysicsGoalEnv):
         tau = brax_actuator.to_tau(self.sys, ctrl, ps.q, ps.qd).astype(jnp.float32)
         return state.replace(obs=state.obs.at[self._tau_slice].set(tau))
 
-    # --- reset / observation / health ---------------------------------------------------------
+    # --- reset / observation ------------------------------------------------------------------
     def _draw_goal(self, rng):
         k_r, k_theta = jax.random.split(rng)
         r = jax.random.uniform(k_r, (), minval=self.goal_radius[0], maxval=self.goal_radius[1])
-        return _circle(k_theta, r)  # uniform in radius (favours near goals), as JaxGCRL
+        return _circle(k_theta, r)
 
     def _place_start(self, rng, q):
         return q
 
     def _reset_physics(self, rng):
         k_start, k_goal = jax.random.split(rng)
-        q = self.sys.init_q  # reset_noise_scale = 0: the humanoid starts standing, at rest
+        q = self.sys.init_q  # no reset noise: the humanoid starts standing, at rest
         q = self._place_start(k_start, q).at[-2:].set(self._draw_goal(k_goal))
         return self.pipeline_init(q, jnp.zeros(self.sys.qd_size()))
 
@@ -859,8 +803,10 @@ class Humanoid(PhysicsGoalEnv):
         return self._state(self.pipeline_init(ps.q.at[-2:].set(goal[:2]), ps.qd))
 
     def _link_inertia(self):
+        """The links' inertia and mass as the pipeline simulates them: brax's spring and
+        positional pipelines scale both by `spring_inertia_scale` / `spring_mass_scale`."""
         inertia = self.sys.link.inertia
-        if self.backend in ("spring", "positional"):  # as JaxGCRL: spring-scaled inertia / mass
+        if self.backend in ("spring", "positional"):
             diag = jax.vmap(jnp.diagonal)(inertia.i) ** (1 - self.sys.spring_inertia_scale)
             inertia = inertia.replace(i=jax.vmap(jnp.diag)(diag),
                                       mass=inertia.mass ** (1 - self.sys.spring_mass_scale))
@@ -883,19 +829,15 @@ class Humanoid(PhysicsGoalEnv):
         return jnp.concatenate([ps.q, ps.qd, com_inertia.ravel(), com_velocity.ravel(),
                                 jnp.zeros(self.sys.qd_size()), goal])
 
-    def _terminated(self, ps):
-        z = ps.x.pos[0, 2]
-        lo, hi = self.healthy_z_range
-        return (z < lo) | (z > hi)
-
-
-
-def _skew(v):
-    return jnp.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
 
 class HumanoidMaze(Humanoid):
-    """`humanoid_{u,big,hardest}_maze`: the humanoid in a maze of 2 m x 1 m-tall blocks."""
+    """`humanoid_u_maze`, `humanoid_big_maze`, `humanoid_hardest_maze`: the humanoid in the
+    ant's layouts at half the scale (2 m blocks, 1 m tall).
+
+    Observation (271): as `humanoid`. Goal: torso xyz (obs[0:3]), (gx, gy) the centre of a G
+    cell drawn uniformly, at height 1.25; the body starts standing at R. Success: ||torso -
+    goal|| < 0.5 (easy: 2). Episode: 1000 steps, ended early when the torso's height leaves
+    [1, 2]."""
 
     maze_scale = 2.0
 
@@ -914,8 +856,11 @@ class HumanoidMaze(Humanoid):
 
 
 # ---------------------------------------------------------------------------------------
-# The half cheetah: run to x = 5 (ENVS.md §3.11). MJX only, like JaxGCRL in practice.
+# The half cheetah: brax's half_cheetah (6 actuated joints, actions (6) in [-1, 1]).
 # ---------------------------------------------------------------------------------------
+CHEETAH_PHYSICS = {"mjx": Physics(None, 5)}  # the MJCF's timestep 0.01 and solver (Newton, 4)
+
+
 def cheetah_xml() -> str:
     """brax's half_cheetah.xml with a 150 m floor and a 1-DoF target body. settotalmass="14"
     then rescales every body, the target included (cheetah ~13.37 kg, target 0.631 kg)."""
@@ -929,7 +874,11 @@ def cheetah_xml() -> str:
 
 
 class Cheetah(PhysicsGoalEnv):
-    """`cheetah`: bring the torso's x (rootx) within 0.5 of a fixed goal x = 5."""
+    """`cheetah`: run the torso to x = 5 (MJX only).
+
+    Observation (19): [0:9] qpos (rootx, rootz, rooty, 6 joint angles), [9:18] qvel, [18] goal
+    x. Goal: rootx (obs[0]), fixed at 5 on every reset. Success: |rootx - 5| < 0.5 (easy: 2).
+    Episode: 1000 steps."""
 
     name = "cheetah"
     state_dim = 18
@@ -937,77 +886,60 @@ class Cheetah(PhysicsGoalEnv):
     goal_reach_thresh = 0.5
     success_easy_thresh = 2.0
     energy = "norm"
+    physics = CHEETAH_PHYSICS
     goal_x = 5.0
-    reset_noise_scale = 0.1
     goal_qpos = slice(-1, None)  # the target has one slide (x)
-    goal_varies = False  # the goal is x = 5 on every reset, as JaxGCRL
+    goal_varies = False
 
     def __init__(self, backend: str = "mjx"):
-        if backend != "mjx":
-            raise ValueError(f"--backend {backend!r}: cheetah runs only on --backend mjx "
-                             f"(JaxGCRL ignores the backend argument and always uses mjx)")
-        # timestep 0.01 x 5 frames; the XML's solver settings (Newton, 4 iterations) are kept.
-        super().__init__(cheetah_xml(), backend, n_frames=5)
+        super().__init__(cheetah_xml(), backend)
 
     def _reset_physics(self, rng):
-        k_q, k_qd = jax.random.split(rng)
-        s = self.reset_noise_scale
-        q = self.sys.init_q + jax.random.uniform(k_q, (self.sys.q_size(),), minval=-s, maxval=s)
-        qd = s * jax.random.normal(k_qd, (self.sys.qd_size(),))
-        q = q.at[-1].set(self.goal_x)
-        qd = qd.at[-1].set(0.0)
-        return self.pipeline_init(q, qd)
+        q, qd = self._noisy_init(rng)
+        return self.pipeline_init(q.at[-1].set(self.goal_x), qd.at[-1].set(0.0))
 
     def _obs(self, ps):
         return jnp.concatenate([ps.q[:9], ps.qd[:9], ps.x.pos[-1, :1]])
 
 
-def _check_backend(backend: str, allowed: Sequence[str], name: str) -> None:
-    if backend not in allowed:
-        raise ValueError(f"--backend {backend!r}: {name} supports {tuple(allowed)}")
-
-
-def _link_com(env: PhysicsGoalEnv, ps, i: int) -> jax.Array:
-    """World CoM of brax link i (= MuJoCo xipos[i+1]) on every backend."""
-    off = env.sys.link.inertia.transform.pos[i]
-    return ps.x.pos[i] + brax_math.rotate(off, ps.x.rot[i])
-
-
 # ---------------------------------------------------------------------------------------
-# Reacher (brax's reacher.xml: 2-link planar arm, no contacts)
+# Reacher: brax's reacher.xml, a 2-link planar arm (actions (2) in [-1, 1]), no contacts.
 # ---------------------------------------------------------------------------------------
-REACHER_BACKEND_FRAMES = {  # (timestep, n_frames): dt = 0.02 on every backend
-    "mjx": (0.01, 2), "generalized": (0.01, 2), "spring": (0.005, 4), "positional": (0.005, 4)}
+REACHER_PHYSICS = {
+    "mjx": Physics(0.01, 2),
+    "generalized": Physics(0.01, 2),
+    "spring": Physics(0.005, 4, gear=25.0),
+    "positional": Physics(0.005, 4, gear=25.0),
+}
 
 
 class Reacher(PhysicsGoalEnv):
-    """`reacher`: bring the fingertip to a target within radius 0.2 (ENVS.md §3.12)."""
+    """`reacher`: bring the fingertip to a target within radius 0.2 of the arm's base.
+
+    Observation (13): [0:2] cos and [2:4] sin of the two joint angles, [4:7] fingertip xyz,
+    [7:10] fingertip velocity, [10:13] target xyz. Goal: fingertip xyz (obs[4:7]); the target's
+    xy is drawn at a uniform angle and a radius uniform in [0, 0.2]. Success: ||tip - target||
+    < 0.05 (easy: 0.1). Episode: 1000 steps."""
 
     name = "reacher"
     state_dim = 10
     goal_indices = (4, 5, 6)  # tip xyz
     goal_reach_thresh = 0.05
     success_easy_thresh = 0.1
-    episode_length = 1000
     energy = "norm"
     default_backend = "generalized"
+    physics = REACHER_PHYSICS
     tip_offset = (0.11, 0.0, 0.0)  # fingertip (fused into body1) in body1's frame
 
     def __init__(self, backend: str = "mjx"):
-        _check_backend(backend, BACKENDS, "reacher")
-        timestep, n_frames = REACHER_BACKEND_FRAMES[backend]
-        opt = {"opt.timestep": timestep}
-        if backend in ("spring", "positional"):
-            opt["actuator.gear"] = jnp.array([25.0, 25.0])
         with open(brax_asset("reacher.xml")) as f:
-            xml = f.read()
-        super().__init__(xml, backend, n_frames, opt)
+            super().__init__(f.read(), backend)
 
     def _reset_physics(self, rng):
         k_q, k_qd, k_r, k_th = jax.random.split(rng, 4)
         q = self.sys.init_q + jax.random.uniform(k_q, (self.sys.q_size(),), minval=-0.1, maxval=0.1)
         qd = jax.random.uniform(k_qd, (self.sys.qd_size(),), minval=-0.005, maxval=0.005)
-        r = jax.random.uniform(k_r, (), minval=0.0, maxval=0.2)  # uniform in radius, as JaxGCRL
+        r = jax.random.uniform(k_r, (), minval=0.0, maxval=0.2)
         th = jax.random.uniform(k_th, (), minval=0.0, maxval=2 * jnp.pi)
         q = q.at[2:].set(r * jnp.array([jnp.cos(th), jnp.sin(th)]))
         qd = qd.at[2:].set(0.0)
@@ -1021,26 +953,38 @@ class Reacher(PhysicsGoalEnv):
         theta = ps.q[:2]
         off = jnp.array(self.tip_offset)
         tip = ps.x.pos[1] + brax_math.rotate(off, ps.x.rot[1])
-        # JaxGCRL's Transform(pos=off).do(xd[body1]): the offset is NOT rotated into the world.
+        # the tip's velocity treats the offset as if body1's frame were the world's (unrotated)
         tip_vel = ps.xd.vel[1] + jnp.cross(ps.xd.ang[1], off)
         return jnp.concatenate([jnp.cos(theta), jnp.sin(theta), tip, tip_vel, ps.x.pos[2]])
 
 
 # ---------------------------------------------------------------------------------------
-# Pusher family (brax's 7-DoF "arm3d" pusher.xml)
+# The pusher family: brax's 7-DoF "arm3d" pusher.xml (actions (7) in [-1, 1]), no gravity.
 # ---------------------------------------------------------------------------------------
-PUSHER_BACKEND_FRAMES = {  # (timestep, n_frames): dt = 0.05 on every backend
-    "mjx": (0.01, 5), "generalized": (0.01, 5), "spring": (0.001, 50), "positional": (0.001, 50)}
+PUSHER_PHYSICS = {
+    "mjx": Physics(0.01, 5),
+    "generalized": Physics(0.01, 5),
+    "spring": Physics(0.001, 50, gear=20.0),
+    "positional": Physics(0.001, 50, gear=20.0),
+}
 PUSHER_OBJECT_Z, PUSHER_GOAL_Z = -0.275, -0.323
+# Start ranges (lo, hi) of the object's and the goal's (x, y); the easy goal's x is shifted
+# by -0.25 after it is drawn, so it lies beyond the object, in front of the arm.
+PUSHER_LEVELS = {
+    "easy": {"object": ((-0.3, -1e-6), (-0.2, 0.2)), "goal": ((-0.3, -1e-6), (-0.2, 0.2)),
+             "goal_x_shift": 0.25},
+    "hard": {"object": ((-0.3, -1e-6), (-0.2, 0.2)), "goal": ((-0.65, 0.35), (-0.55, 0.45)),
+             "goal_x_shift": 0.0},
+}
 
 
 def pusher_xml(n_objects: int = 1) -> str:
-    """brax's pusher.xml; with n_objects=2, JaxGCRL's pusher2 layout: object1, goal1, object2,
-    goal2, each body at (0, 0, z) with a y-slide then an x-slide (q = world y, world x)."""
+    """brax's pusher.xml; with n_objects=2: object1, goal1, object2, goal2, each body at
+    (0, 0, z) with a y-slide then an x-slide (q = world y, world x)."""
     root = ET.parse(brax_asset("pusher.xml")).getroot()
     worldbody = root.find("worldbody")
     # a z slide on the (massless, non-colliding, gravity-free) goal, so `with_goal` can place it
-    # anywhere; it stays at 0 in every reset and step, so observations are JaxGCRL's.
+    # anywhere; it stays at 0 in every reset and step.
     worldbody.find("body[@name='goal']").append(ET.fromstring(
         '<joint name="goal_slidez" type="slide" pos="0 0 0" axis="0 0 1" range="-10.3213 10.3" damping="0.5"/>'))
     if n_objects == 1:
@@ -1063,22 +1007,21 @@ def pusher_xml(n_objects: int = 1) -> str:
 
 
 class PusherBase(PhysicsGoalEnv):
-    """Shared pusher logic: per-backend dt, arm qvel noise, CoM readings, the 0.17 rule."""
+    """What the pusher tasks share: physics, arm velocity noise at reset, CoM readings, the
+    rule that keeps an object at least 0.17 from its goal at reset.
+
+    The "tip" is the wrist-flex link's CoM; the goal body sits 0.048 below the object, so the
+    3-D success distance < 0.1 needs the object within about 0.088 of the goal in xy."""
 
     energy = "l2"
     default_backend = "generalized"
+    physics = PUSHER_PHYSICS
     goal_reach_thresh = 0.1
     success_easy_thresh = 0.2
-    episode_length = 1000
     n_objects = 1
 
     def __init__(self, backend: str = "mjx"):
-        _check_backend(backend, BACKENDS, self.name or type(self).__name__)
-        timestep, n_frames = PUSHER_BACKEND_FRAMES[backend]
-        opt = {"opt.timestep": timestep}
-        if backend in ("spring", "positional"):
-            opt["actuator.gear"] = jnp.full((7,), 20.0)
-        super().__init__(pusher_xml(self.n_objects), backend, n_frames, opt)
+        super().__init__(pusher_xml(self.n_objects), backend)
         names = list(self.sys.link_names)
         self._tip = names.index("r_wrist_flex_link")  # tips_arm is fused into r_wrist_roll_link
         suffix = [""] if self.n_objects == 1 else [str(k) for k in range(1, self.n_objects + 1)]
@@ -1107,36 +1050,42 @@ class PusherBase(PhysicsGoalEnv):
 
     @staticmethod
     def _min_separation(c, g):
-        """JaxGCRL/brax rule: push the object out to 0.17 from the goal, scaling c about 0."""
+        """An object closer than 0.17 to its goal is moved out to 0.17, scaling c about 0."""
         norm = brax_math.safe_norm(c - g)
         return c * jnp.where(norm < 0.17, 0.17 / norm, 1.0)
 
     def _com(self, ps, i):
-        return _link_com(self, ps, i)
+        return self._link_com(ps, i)
+
+
+def _uniform_xy(k_x, k_y, ranges) -> jax.Array:
+    (x_lo, x_hi), (y_lo, y_hi) = ranges
+    u = jax.random.uniform
+    return jnp.array([u(k_x, (), minval=x_lo, maxval=x_hi), u(k_y, (), minval=y_lo, maxval=y_hi)])
 
 
 class Pusher(PusherBase):
-    """`pusher_easy` / `pusher_hard`: push the object's CoM to the goal (ENVS.md §3.13)."""
+    """`pusher_easy`, `pusher_hard`: push the object's CoM to the goal (`PUSHER_LEVELS`).
+
+    Observation (23): [0:7] arm joint angles, [7:10] tip xyz, [10:13] object CoM, [13:20] arm
+    joint velocities, [20:23] goal CoM. Goal: object CoM (obs[10:13]). Success: ||object -
+    goal|| < 0.1 after the step (easy: 0.2). Episode: 1000 steps."""
 
     state_dim = 20
     goal_indices = (10, 11, 12)  # object CoM xyz
 
     def __init__(self, kind: str = "easy", backend: str = "mjx"):
-        if kind not in ("easy", "hard"):
-            raise ValueError(f"pusher kind {kind!r}: easy or hard")
+        if kind not in PUSHER_LEVELS:
+            raise ValueError(f"pusher kind {kind!r}: one of {', '.join(PUSHER_LEVELS)}")
         self.kind = kind
         self.name = f"pusher_{kind}"
         super().__init__(backend)
 
     def _reset_physics(self, rng):
         k_c0, k_c1, k_g0, k_g1, k_qd = jax.random.split(rng, 5)
-        u = jax.random.uniform
-        c = jnp.array([u(k_c0, (), minval=-0.3, maxval=-1e-6), u(k_c1, (), minval=-0.2, maxval=0.2)])
-        if self.kind == "easy":
-            g = jnp.array([u(k_g0, (), minval=-0.3, maxval=-1e-6) - 0.25,
-                           u(k_g1, (), minval=-0.2, maxval=0.2)])
-        else:
-            g = jnp.array([u(k_g0, (), minval=-0.65, maxval=0.35), u(k_g1, (), minval=-0.55, maxval=0.45)])
+        level = PUSHER_LEVELS[self.kind]
+        c = _uniform_xy(k_c0, k_c1, level["object"])
+        g = _uniform_xy(k_g0, k_g1, level["goal"]).at[0].add(-level["goal_x_shift"])
         c = self._min_separation(c, g)
         q = self.sys.init_q.at[7:11].set(jnp.concatenate([c, g]))  # (y-slide, x-slide) each
         return self.pipeline_init(q, self._arm_qd_noise(k_qd))
@@ -1147,7 +1096,12 @@ class Pusher(PusherBase):
 
 
 class PusherReacher(PusherBase):
-    """`pusher_reacher` (JaxGCRL's debug task): bring the wrist to the goal; object parked away."""
+    """`pusher_reacher`: bring the tip (the wrist-flex CoM) to the goal; the object is parked
+    away from it.
+
+    Observation (20): [0:7] arm joint angles, [7:14] arm joint velocities, [14:17] tip xyz,
+    [17:20] goal CoM. Goal: tip xyz (obs[14:17]), drawn as `pusher_easy`'s object. Success:
+    ||tip - goal|| < 0.1 (easy: 0.2). Episode: 1000 steps."""
 
     name = "pusher_reacher"
     state_dim = 17
@@ -1155,8 +1109,7 @@ class PusherReacher(PusherBase):
 
     def _reset_physics(self, rng):
         k_g0, k_g1, k_qd = jax.random.split(rng, 3)
-        u = jax.random.uniform
-        g = jnp.array([u(k_g0, (), minval=-0.3, maxval=-1e-6), u(k_g1, (), minval=-0.2, maxval=0.2)])
+        g = _uniform_xy(k_g0, k_g1, PUSHER_LEVELS["easy"]["object"])
         c = self._min_separation(jnp.array([1.0, 1.0]), g)  # parked (the rule never fires here)
         q = self.sys.init_q.at[7:11].set(jnp.concatenate([c, g]))
         return self.pipeline_init(q, self._arm_qd_noise(k_qd))
@@ -1166,8 +1119,18 @@ class PusherReacher(PusherBase):
                                 self._com(ps, self._goals[0])])
 
 
+PUSHER2_RANGES = (  # object1, object2, goal1, goal2: (x, y) ranges of their starts
+    ((-0.35, -0.05), (0.25, 0.45 - 1e-6)), ((-0.35, -0.05), (0.45 + 1e-6, 0.65)),
+    ((-0.70, 0.30), (-0.15, 0.375 - 1e-6)), ((-0.70, 0.30), (0.375 + 1e-6, 0.9)))
+
+
 class Pusher2(PusherBase):
-    """`pusher2`: two objects to two goals; success when both are within 0.1."""
+    """`pusher2`: push two objects to two goals.
+
+    Observation (29): [0:7] arm joint angles, [7:10] tip xyz, [10:13] object1 CoM, [13:16]
+    object2 CoM, [16:23] arm joint velocities, [23:26] goal1 CoM, [26:29] goal2 CoM. Goal: both
+    objects' CoMs (obs[10:16]). Success: both objects within 0.1 of their goals, i.e.
+    `goal_distance` (the larger of the two distances) < 0.1 (easy: 0.2). Episode: 1000 steps."""
 
     name = "pusher2"
     state_dim = 23
@@ -1176,11 +1139,7 @@ class Pusher2(PusherBase):
 
     def _reset_physics(self, rng):
         ks = jax.random.split(rng, 9)
-        u = jax.random.uniform
-        c1 = jnp.array([u(ks[0], (), minval=-0.35, maxval=-0.05), u(ks[1], (), minval=0.25, maxval=0.45 - 1e-6)])
-        c2 = jnp.array([u(ks[2], (), minval=-0.35, maxval=-0.05), u(ks[3], (), minval=0.45 + 1e-6, maxval=0.65)])
-        g1 = jnp.array([u(ks[4], (), minval=-0.70, maxval=0.30), u(ks[5], (), minval=-0.15, maxval=0.375 - 1e-6)])
-        g2 = jnp.array([u(ks[6], (), minval=-0.70, maxval=0.30), u(ks[7], (), minval=0.375 + 1e-6, maxval=0.9)])
+        c1, c2, g1, g2 = (_uniform_xy(ks[2 * i], ks[2 * i + 1], r) for i, r in enumerate(PUSHER2_RANGES))
         c1, c2 = self._min_separation(c1, g1), self._min_separation(c2, g2)
         q = self.sys.init_q
         for (adr, _), v in zip(self._slides, (c1, g1, c2, g2)):
@@ -1200,10 +1159,12 @@ class Pusher2(PusherBase):
 
 
 # ---------------------------------------------------------------------------------------
-# Franka Panda arm family (JaxGCRL manipulation/), primitive-geometry MJCF
+# The Franka Panda arm family: MJCF from primitive geoms, bodies in brax-fused order (cube,
+# goal marker, link1..7 with the hand folded into link7, fingers), MJX only.
 # ---------------------------------------------------------------------------------------
-# Menagerie panda kinematics and inertials: (name, pos, quat, mass, com, fullinertia, range).
-# range None = unlimited in the model that JaxGCRL actually simulated (class defaults fused away).
+ARM_PHYSICS = {"mjx": Physics(0.002, 25, {"opt.iterations": 6, "opt.ls_iterations": 12})}
+# Panda kinematics and inertials: (name, pos, quat, mass, com, fullinertia, range); range None
+# leaves the joint unlimited, as the task's simulated model has it (README.md says why).
 PANDA_LINKS = (
     ("link1", "0 0 0.333", None, 4.970684, "0.003875 0.002081 -0.04762",
      "0.70337 0.70661 0.0091170 -0.00013900 0.0067720 0.019169", None),
@@ -1221,14 +1182,15 @@ PANDA_LINKS = (
      "1.2516e-2 1.0027e-2 4.815e-3 -4.28e-4 -1.196e-3 -7.41e-4", None),
 )
 # Visual-only capsules (no mass: explicit inertials; no contacts): from the link origin to the
-# next joint, in the link frame. They stand in for the Menagerie visual meshes.
+# next joint, in the link frame, for rendering.
 PANDA_VISUAL = {
     "link1": ("0 0 -0.19 0 0 0", 0.06), "link2": ("0 0 0 0 -0.316 0", 0.06),
     "link3": ("0 0 0 0.0825 0 0", 0.055), "link4": ("0 0 0 -0.0825 0.384 0", 0.055),
     "link5": ("0 0 -0.22 0 0 0", 0.05), "link6": ("0 0 0 0.088 0 0", 0.045),
     "link7": ("0 0 0 0 0 0.107", 0.04),
 }
-# Actuators 1-7: (gain kp, bias kp, kv, force limit, ctrlrange); JaxGCRL's env XMLs (§3.14).
+# Actuators 1-7, position servos: (gain kp, bias kp, kv, force limit, ctrlrange). The gain and
+# bias of 3-7 differ, so a joint settles short of its commanded angle.
 PANDA_ACTUATORS = (
     (4500, 4500, 450, 87, "-2.8973 2.8973"), (4500, 4500, 450, 87, "-1.7628 1.7628"),
     (2000, 3500, 350, 87, "-2.8973 2.8973"), (2000, 3500, 350, 87, "-3.0718 -0.0698"),
@@ -1264,6 +1226,62 @@ def _box(name, pos, size, rgba="0.6 0.6 0.6 1"):
             f'contype="0" conaffinity="0"/>')
 
 
+def _panda_finger(side: str, pos: str, quat: str, joint: str, fingertip: bool) -> str:
+    tip = ""
+    if fingertip:  # a 1 g point mass on a z hinge held within +-1e-4
+        tip = (f'<body name="{side}_fingertip" pos="0 0.005 0.07">'
+               f'<inertial mass="0.001" pos="0 0 0" diaginertia="1e-7 1e-7 1e-7"/>'
+               f'<joint name="{side}_fingertip_joint" type="hinge" axis="0 0 1" range="-1e-4 1e-4" '
+               f'armature="0.1" damping="5"/></body>')
+    return (f'<body name="{side}_finger" pos="{pos}" quat="{quat}">'
+            f'<inertial mass="0.015" pos="0 0 0" diaginertia="2.375e-6 2.375e-6 7.5e-7"/>'
+            f'<joint name="{joint}" type="slide" axis="0 1 0" range="0 0.05" armature="0.1" damping="5"/>'
+            f'<geom name="{side}_finger_geom" type="box" size="0.015 0.005 0.04" pos="0 0.0055 0.035" '
+            f'friction="10 0.005 0.0001" rgba="0.25 0.25 0.25 1" contype="0" conaffinity="0"/>'
+            f'{tip}</body>')
+
+
+def _panda_arm(fingers: bool, fingertips: bool, panda_defaults: bool) -> str:
+    """link1 ... link7 nested, the hand's capsule and fingers inside link7."""
+    if panda_defaults:  # the Panda's class defaults: armature, damping, every joint limited
+        jdef = lambda rng: f'armature="0.1" damping="5" range="{rng or "-2.8973 2.8973"}"'
+    else:  # the simulated model: no armature or damping, joints 1, 3, 5, 7 unlimited
+        jdef = lambda rng: 'armature="0" damping="0"' + (f' range="{rng}"' if rng else "")
+    hand_pos, hand_quat = _in_hand((0, 0, 0.035), (1, 1, 0, 0))
+    arm = (f'<geom name="hand_geom" type="capsule" size="0.04 0.06" pos="{hand_pos}" quat="{hand_quat}" '
+           f'rgba="1 1 1 1" contype="0" conaffinity="0"/>')
+    if fingers:
+        arm += _panda_finger("left", *_in_hand((0, 0, 0.0584)), "finger_joint1", fingertips)
+        arm += _panda_finger("right", *_in_hand((0, 0, 0.0584), (0, 0, 0, 1)), "finger_joint2", fingertips)
+    for (name, pos, quat, mass, com, inertia, rng), idx in zip(reversed(PANDA_LINKS), range(7, 0, -1)):
+        fromto, radius = PANDA_VISUAL[name]
+        attrs = (f' pos="{pos}"' if pos else "") + (f' quat="{quat}"' if quat else "")
+        arm = (f'<body name="{name}"{attrs}>'
+               f'<inertial mass="{mass}" pos="{com}" fullinertia="{inertia}"/>'
+               f'<joint name="joint{idx}" type="hinge" axis="0 0 1" {jdef(rng)}/>'
+               f'<geom type="capsule" fromto="{fromto}" size="{radius}" rgba="1 1 1 1" group="2" '
+               f'contype="0" conaffinity="0"/>'
+               f'{arm}</body>')
+    return arm
+
+
+def _panda_actuators(fingers: bool) -> Tuple[str, str]:
+    """The servos of joints 1-7 (and of the two finger slides, coupled by an equality)."""
+    act = "".join(
+        f'<general name="actuator{i + 1}" joint="joint{i + 1}" dyntype="none" biastype="affine" '
+        f'gainprm="{kp}" biasprm="0 -{bkp} -{kv}" forcerange="-{fr} {fr}" ctrlrange="{cr}"/>'
+        for i, (kp, bkp, kv, fr, cr) in enumerate(PANDA_ACTUATORS))
+    if not fingers:
+        return act, ""
+    act += "".join(
+        f'<general name="actuator{8 + k}" joint="finger_joint{1 + k}" dyntype="none" biastype="affine" '
+        f'gainprm="0.09804 0 0" biasprm="0 -500 -50" forcerange="-500 500" ctrlrange="0 255"/>'
+        for k in range(2))
+    equality = ('<equality><joint joint1="finger_joint1" joint2="finger_joint2" '
+                'solimp="0.95 0.99 0.001" solref="0.005 1"/></equality>')
+    return act, equality
+
+
 def panda_xml(
     *,
     cube_pos: Sequence[float] | None,
@@ -1277,47 +1295,7 @@ def panda_xml(
     panda_defaults: bool = False,
     ghost_bodies: Sequence[str] = (),
 ) -> str:
-    """A JaxGCRL panda_*.xml rebuilt with primitive geoms, in brax-fused body order."""
-    if panda_defaults:  # Menagerie class defaults, as the XML intended
-        jdef = lambda rng: f'armature="0.1" damping="5" range="{rng or "-2.8973 2.8973"}"'
-    else:  # what brax fusion left in JaxGCRL's simulated model
-        jdef = lambda rng: 'armature="0" damping="0"' + (f' range="{rng}"' if rng else "")
-
-    hand_pos, hand_quat = _in_hand((0, 0, 0.035), (1, 1, 0, 0))
-    lf_pos, lf_quat = _in_hand((0, 0, 0.0584))
-    rf_pos, rf_quat = _in_hand((0, 0, 0.0584), (0, 0, 0, 1))
-
-    def finger(side, pos, quat, jname):
-        tip = ""
-        if fingertips:
-            tip = (f'<body name="{side}_fingertip" pos="0 0.005 0.07">'
-                   f'<inertial mass="0.001" pos="0 0 0" diaginertia="1e-7 1e-7 1e-7"/>'
-                   f'<joint name="{side}_fingertip_joint" type="hinge" axis="0 0 1" range="-1e-4 1e-4" '
-                   f'armature="0.1" damping="5"/></body>')
-        return (f'<body name="{side}_finger" pos="{pos}" quat="{quat}">'
-                f'<inertial mass="0.015" pos="0 0 0" diaginertia="2.375e-6 2.375e-6 7.5e-7"/>'
-                f'<joint name="{jname}" type="slide" axis="0 1 0" range="0 0.05" armature="0.1" damping="5"/>'
-                f'<geom name="{side}_finger_geom" type="box" size="0.015 0.005 0.04" pos="0 0.0055 0.035" '
-                f'friction="10 0.005 0.0001" rgba="0.25 0.25 0.25 1" contype="0" conaffinity="0"/>'
-                f'{tip}</body>')
-
-    hand = (f'<geom name="hand_geom" type="capsule" size="0.04 0.06" pos="{hand_pos}" quat="{hand_quat}" '
-            f'rgba="1 1 1 1" contype="0" conaffinity="0"/>')
-    if fingers:
-        hand += finger("left", lf_pos, lf_quat, "finger_joint1")
-        hand += finger("right", rf_pos, rf_quat, "finger_joint2")
-
-    arm = hand
-    for (name, pos, quat, mass, com, inertia, rng), idx in zip(reversed(PANDA_LINKS), range(7, 0, -1)):
-        fromto, radius = PANDA_VISUAL[name]
-        attrs = (f' pos="{pos}"' if pos else "") + (f' quat="{quat}"' if quat else "")
-        arm = (f'<body name="{name}"{attrs}>'
-               f'<inertial mass="{mass}" pos="{com}" fullinertia="{inertia}"/>'
-               f'<joint name="joint{idx}" type="hinge" axis="0 0 1" {jdef(rng)}/>'
-               f'<geom type="capsule" fromto="{fromto}" size="{radius}" rgba="1 1 1 1" group="2" '
-               f'contype="0" conaffinity="0"/>'
-               f'{arm}</body>')
-
+    """A Panda task's MJCF: table, pads or bins, the cube, the goal marker, the arm."""
     cube = ""
     if cube_pos is not None:
         cube = (f'<body name="cube" pos="{" ".join(map(str, cube_pos))}"><freejoint name="cube_joint"/>'
@@ -1332,20 +1310,8 @@ def panda_xml(
         'contype="0" conaffinity="0"/>',
         '<geom name="table_geom" type="plane" pos="0 0.2 0" size="2.8 2.4 0.1" friction="0.2 0.005 0.0001" '
         'group="4" contype="0" conaffinity="0"/>',
-        *world_geoms, cube, marker, arm, *ghost_bodies])
-
-    act = "".join(
-        f'<general name="actuator{i + 1}" joint="joint{i + 1}" dyntype="none" biastype="affine" '
-        f'gainprm="{kp}" biasprm="0 -{bkp} -{kv}" forcerange="-{fr} {fr}" ctrlrange="{cr}"/>'
-        for i, (kp, bkp, kv, fr, cr) in enumerate(PANDA_ACTUATORS))
-    equality = ""
-    if fingers:
-        act += "".join(
-            f'<general name="actuator{8 + k}" joint="finger_joint{1 + k}" dyntype="none" biastype="affine" '
-            f'gainprm="0.09804 0 0" biasprm="0 -500 -50" forcerange="-500 500" ctrlrange="0 255"/>'
-            for k in range(2))
-        equality = ('<equality><joint joint1="finger_joint1" joint2="finger_joint2" '
-                    'solimp="0.95 0.99 0.001" solref="0.005 1"/></equality>')
+        *world_geoms, cube, marker, _panda_arm(fingers, fingertips, panda_defaults), *ghost_bodies])
+    act, equality = _panda_actuators(fingers)
     contact = "".join(f'<pair geom1="{a}" geom2="{b}"/>' for a, b in pairs)
     imp = f' impratio="{impratio}"' if impratio else ""
     return (f'<mujoco model="panda"><compiler angle="radian" autolimits="true"/>'
@@ -1377,18 +1343,17 @@ MARKER_BOX = ('<geom name="goal_marker_geom" type="box" size="0.03 0.03 0.03" rg
 
 
 class ArmBase(PhysicsGoalEnv):
-    """Shared Panda logic (ENVS.md §3.14): mjx only, 0.002 x 25, joint-angle action mapping,
-    binary gripper, goal held in the (pinned, non-colliding) goal marker's qpos.
+    """What the Panda tasks share: physics, the joint-angle action map, the binary gripper, the
+    goal held in the goal marker's qpos (pinned there, non-colliding, after every step).
 
-    CPU compile cost (2 loaded cores, jit(vmap(step)), process time): ant 18 s, arm without any
-    pair 25 s, push's 8 pairs 39 s, binpick's 40 pairs 48 s. MJX batches pairs by geom-type
-    combination, so binpick's extra 32 pairs (same box/capsule/plane types) cost little; every
-    pair of the original is kept (dropping e.g. the box-box ones saves only ~4.5 s)."""
+    Actions: a[0:4] set the targets of joints 1, 2, 4 and 6 (mid + a * half of their range;
+    joints 3, 5 and 7 hold still), a[4] > 0 closes the gripper. Not clipped: MuJoCo clamps each
+    target to its ctrlrange. The "end effector" (eef) is link7's origin, the flange."""
 
+    physics = ARM_PHYSICS
     energy = "dot"
     goal_reach_thresh = 0.1
     success_easy_thresh = 0.3
-    episode_length = 1000  # JaxGCRL's runner; the classes "recommend" 100 (reach, grasp) / 150
     has_gripper = True
     cube_centre: Tuple[float, float] = (0.0, 0.0)
     cube_noise = 0.0
@@ -1397,10 +1362,7 @@ class ArmBase(PhysicsGoalEnv):
     marker_qpos = 7  # qpos address of the goal marker's free joint (0 when there is no cube)
 
     def __init__(self, xml: str, backend: str = "mjx"):
-        if backend != "mjx":
-            raise ValueError(f"--backend {backend!r}: {self.name} runs on mjx only (use --backend mjx)")
-        opt = {"opt.timestep": 0.002, "opt.iterations": 6, "opt.ls_iterations": 12}
-        super().__init__(xml, backend, 25, opt)
+        super().__init__(xml, backend)
         names = list(self.sys.link_names)
         self._link7 = names.index("link7")
         self._arm_q = 7 + self.marker_qpos  # joint1..7 follow the marker's 7 qpos
@@ -1466,7 +1428,7 @@ class ArmBase(PhysicsGoalEnv):
     def _goal(self, ps):
         return ps.q[self.marker_qpos:self.marker_qpos + 3]
 
-    def _eef(self, ps):  # link7 origin ("end effector" in JaxGCRL: the flange)
+    def _eef(self, ps):
         return [ps.x.pos[self._link7], ps.xd.vel[self._link7]]
 
     def _gripper(self, ps):
@@ -1477,12 +1439,15 @@ class ArmBase(PhysicsGoalEnv):
 
 
 class ArmReach(ArmBase):
-    """`arm_reach`: bring the link7 origin to a goal in a 0.4 m box (no cube, no fingers)."""
+    """`arm_reach`: bring the end effector to a goal in a 0.4 m box (no cube, no fingers).
+
+    Observation (16): [0:7] joint angles, [7:10] eef xyz, [10:13] eef velocity, [13:16] goal.
+    Goal: eef xyz (obs[7:10]), (0, 0.5, 0.3) + U(-0.2, 0.2)^3. Success: ||eef - goal|| < 0.1
+    (easy: 0.3). Episode: 1000 steps. Actions (4): a[0:4] as `ArmBase`, no gripper."""
 
     name = "arm_reach"
     state_dim = 13
     goal_indices = (7, 8, 9)  # link7 origin xyz
-    # JaxGCRL recommends episode_length 100 (unused by its runner)
     has_gripper = False
     marker_qpos = 0
     goal_centre = (0.0, 0.5, 0.3)
@@ -1506,12 +1471,13 @@ class ArmReach(ArmBase):
 
 
 class ArmCubeTask(ArmBase):
-    """Shared cube-to-goal logic of push and binpick: obs (21) = cube, joints, eef pos/vel,
-    finger width, gripper force | goal; success when the cube is within 0.1 of the goal."""
+    """What push and binpick share: obs (21) = [0:3] cube xyz, [3:10] joint angles, [10:13] eef
+    xyz, [13:16] eef velocity, [16] finger distance, [17] gripper force (0.1 * the mean force
+    of the two finger servos), [18:21] goal. Goal: cube xyz (obs[0:3]). Success: ||cube -
+    goal|| < 0.1 (easy: 0.3). Episode: 1000 steps."""
 
     state_dim = 18
     goal_indices = (0, 1, 2)  # cube xyz
-    # JaxGCRL recommends episode_length 150 (unused by its runner)
     _finger_dofs = np.array([19, 20])  # finger_joint1/2 DoFs (cube 0-5, marker 6-11, arm 12-18)
 
     def _obs(self, ps):
@@ -1519,18 +1485,30 @@ class ArmCubeTask(ArmBase):
                                 self._goal(ps)])
 
 
+class PushLevel(NamedTuple):
+    x: float  # pad A (the cube's) is centred at (-x, y), pad B (the goal's) at (x, y)
+    y: float
+    half: float  # the pads' half-size, and the noise of the cube's and the goal's start
+    marker: Tuple[float, float, float]  # where the goal marker's body is built
+
+
+ARM_PUSH_LEVELS = {"easy": PushLevel(0.1, 0.6, 0.1, (-0.3, 0.6, 0.07)),
+                   "hard": PushLevel(0.25, 0.65, 0.25, (-0.25, 0.65, 0.07))}
+
+
 class ArmPush(ArmCubeTask):
-    """`arm_push_easy` / `arm_push_hard`: push the cube from pad A to pad B."""
+    """`arm_push_easy`, `arm_push_hard`: push the cube from pad A to pad B (`ARM_PUSH_LEVELS`).
+
+    Observation (21), goal, success and episode as `ArmCubeTask`; the cube starts at pad A's
+    centre + U(-half, half)^2, the goal at pad B's, 0.03 high."""
 
     def __init__(self, kind: str = "easy", backend: str = "mjx", panda_defaults: bool = False):
-        if kind not in ("easy", "hard"):
-            raise ValueError(f"arm_push kind {kind!r}: easy or hard")
+        if kind not in ARM_PUSH_LEVELS:
+            raise ValueError(f"arm_push kind {kind!r}: one of {', '.join(ARM_PUSH_LEVELS)}")
         self.name = f"arm_push_{kind}"
-        c, n = (0.1, 0.1) if kind == "easy" else (0.25, 0.25)
-        y = 0.6 if kind == "easy" else 0.65
+        c, y, n, marker = ARM_PUSH_LEVELS[kind]
         self.cube_centre, self.cube_noise = (-c, y), n
         self.goal_centre, self.goal_noise = (c, y, 0.03), n
-        marker = (-0.3, 0.6, 0.07) if kind == "easy" else (-0.25, 0.65, 0.07)
         xml = panda_xml(
             cube_pos=(-c, y, 0.07), marker_pos=marker, marker_geoms=MARKER_BOX,
             world_geoms=[_pad("binA", -c, y, n, "0 0.2 0.8 1"), _pad("binB", c, y, n, "0.8 0 0 1")],
@@ -1538,23 +1516,39 @@ class ArmPush(ArmCubeTask):
         super().__init__(xml, backend)
 
 
+class BinpickLevel(NamedTuple):
+    cube_x: float  # the cube starts at (cube_x, 0.6) + U(-cube_noise, cube_noise)^2
+    cube_noise: float
+    goal_x: float  # the goal is (goal_x, 0.6, 0.03) + U(-goal_noise, goal_noise) in x and y
+    goal_noise: float
+    bin_x: float  # bin A is centred at (-bin_x, 0.6), bin B at (bin_x, 0.6)
+    wall_off: float  # each bin's walls stand at +-wall_off around its centre
+    long_half: float
+    short_half: float
+    marker: Tuple[float, float, float]
+
+
+ARM_BINPICK_LEVELS = {
+    "easy": BinpickLevel(-0.15, 0.07, 0.17, 0.005, 0.17, 0.14, 0.145, 0.135, (-0.15, 0.6, 0.07)),
+    "hard": BinpickLevel(-0.3, 0.15, 0.3, 0.15, 0.3, 0.19, 0.195, 0.185, (-0.3, 0.6, 0.07)),
+}
+
+
 class ArmBinpick(ArmCubeTask):
-    """`arm_binpick_easy` / `arm_binpick_hard`: lift the cube from walled bin A into bin B."""
+    """`arm_binpick_easy`, `arm_binpick_hard`: lift the cube from walled bin A into bin B
+    (`ARM_BINPICK_LEVELS`; the contacts use impratio 10).
+
+    Observation (21), goal, success and episode as `ArmCubeTask`."""
 
     def __init__(self, kind: str = "easy", backend: str = "mjx", panda_defaults: bool = False):
-        if kind not in ("easy", "hard"):
-            raise ValueError(f"arm_binpick kind {kind!r}: easy or hard")
+        if kind not in ARM_BINPICK_LEVELS:
+            raise ValueError(f"arm_binpick kind {kind!r}: one of {', '.join(ARM_BINPICK_LEVELS)}")
         self.name = f"arm_binpick_{kind}"
-        if kind == "easy":
-            cube_c, cube_n, goal_c, goal_n, bin_x = -0.15, 0.07, 0.17, 0.005, 0.17
-            off, long_half, short_half, marker = 0.14, 0.145, 0.135, (-0.15, 0.6, 0.07)
-        else:
-            cube_c, cube_n, goal_c, goal_n, bin_x = -0.3, 0.15, 0.3, 0.15, 0.3
-            off, long_half, short_half, marker = 0.19, 0.195, 0.185, (-0.3, 0.6, 0.07)
-        self.cube_centre, self.cube_noise = (cube_c, 0.6), cube_n
-        self.goal_centre, self.goal_noise = (goal_c, 0.6, 0.03), goal_n
-        walls = (_walled_bin("binA", -bin_x, 0.6, off, long_half, short_half, "0 0.2 0.8 1")
-                 + _walled_bin("binB", bin_x, 0.6, off, long_half, short_half, "0.8 0 0 1"))
+        lv = ARM_BINPICK_LEVELS[kind]
+        self.cube_centre, self.cube_noise = (lv.cube_x, 0.6), lv.cube_noise
+        self.goal_centre, self.goal_noise = (lv.goal_x, 0.6, 0.03), lv.goal_noise
+        walls = (_walled_bin("binA", -lv.bin_x, 0.6, lv.wall_off, lv.long_half, lv.short_half, "0 0.2 0.8 1")
+                 + _walled_bin("binB", lv.bin_x, 0.6, lv.wall_off, lv.long_half, lv.short_half, "0.8 0 0 1"))
         wall_names = [f"bin{b}{k}" for b in "AB" for k in range(1, 5)]
         pairs = ([("cube_geom", "table_geom")] + [("cube_geom", w) for w in wall_names]
                  + [("cube_geom", g) for g in HAND] + [("table_geom", g) for g in HAND]
@@ -1562,7 +1556,7 @@ class ArmBinpick(ArmCubeTask):
                     for w in wall_names]
                  + [("left_finger_geom", "right_finger_geom")])
         xml = panda_xml(
-            cube_pos=(cube_c, 0.6, 0.07), marker_pos=marker, marker_geoms=MARKER_BOX,
+            cube_pos=(lv.cube_x, 0.6, 0.07), marker_pos=lv.marker, marker_geoms=MARKER_BOX,
             world_geoms=walls, pairs=pairs, impratio=10, panda_defaults=panda_defaults)
         super().__init__(xml, backend)
 
@@ -1570,21 +1564,26 @@ class ArmBinpick(ArmCubeTask):
 class ArmGrasp(ArmBase):
     """`arm_grasp`: close the fingertips on opposite sides of the cube.
 
-    goal (7) = [left-tip target = cube + (0.0375, 0, 0), right-tip target = cube - (0.0375, 0, 0),
-    width 0.075], recomputed from the cube after every step and held in ghost DoFs
-    (q[7:10] marker, q[25:28] goal_right slides, q[28] goal_width slide). Success (JaxGCRL's compound rule): fingertip
-    midpoint within 0.05 of the targets' midpoint (= the cube) AND |width - 0.075| < 0.02; easy
-    (0.15, 0.05). `goal_distance` returns max(d_mid / 0.05, d_width / 0.02), so success is
-    exactly goal_distance < goal_reach_thresh = 1.0. A relabelling reward must therefore use
-    `env.goal_distance(obs) < env.goal_reach_thresh`, not a raw norm of (achieved - goal)
-    (the same holds for pusher2, whose goal_distance is the max over the two objects)."""
+    Observation (31): [0:3] cube xyz, [3:10] joint angles, [10:13] eef xyz, [13:16] eef
+    velocity, [16:19] left fingertip xyz, [19:22] right fingertip xyz, [22] fingertip distance,
+    [23] gripper force, [24:31] goal = (left-tip target = cube + (0.0375, 0, 0), right-tip
+    target = cube - (0.0375, 0, 0), distance 0.075). Goal: obs[16:23]; the cube starts at
+    (0, 0.6) + U(-0.3, 0.3)^2 and the goal follows it after every step. Success: the
+    fingertips' midpoint within 0.05 of the targets' midpoint (the cube) and the fingertip
+    distance within 0.02 of the goal's (easy: 0.15 and 0.05); `goal_distance` = max(d_mid /
+    0.05, d_width / 0.02), so success is goal_distance < goal_reach_thresh = 1. A relabelling
+    reward must therefore use `goal_distance`, not a norm of (achieved - goal) (as for
+    pusher2). Episode: 1000 steps.
+
+    The goal is held in ghost DoFs: the marker's free joint (left target, q[7:10]), and after
+    the arm three slides (right target, q[25:28]) and one slide (distance, q[28]); gravity-
+    compensated and non-colliding, so the arm never feels them."""
 
     name = "arm_grasp"
     state_dim = 24
     goal_indices = tuple(range(16, 23))  # left tip xyz, right tip xyz, tip distance
     goal_reach_thresh = 1.0  # on the normalised compound distance (see goal_distance)
-    success_easy_thresh = 2.5  # unused: success_easy is JaxGCRL's (0.15, 0.05) rule, see _state
-    # JaxGCRL recommends episode_length 100 (unused by its runner)
+    success_easy_thresh = 2.5  # unused: success_easy is the (0.15, 0.05) rule, see _state
     cube_centre, cube_noise = (0.0, 0.6), 0.3
     tip_offset = 0.0375
     width_goal = 0.075
@@ -1613,7 +1612,8 @@ class ArmGrasp(ArmBase):
         self._tips = (names.index("left_fingertip"), names.index("right_fingertip"))
 
     def _home_q(self):
-        return jnp.array([*PANDA_HOME, 0.04, 0.0, 0.04, 0.0, 0.0, 0.0, 0.0, 0.0])  # + ghost goal
+        # both finger slides open at 0.04, the fingertip hinges at 0, the ghost goal DoFs at 0
+        return jnp.array([*PANDA_HOME, 0.04, 0.0, 0.04, 0.0, 0.0, 0.0, 0.0, 0.0])
 
     def _grasp_goal(self, cube):
         off = jnp.array([self.tip_offset, 0.0, 0.0])
@@ -1623,8 +1623,7 @@ class ArmGrasp(ArmBase):
         return self._grasp_goal(q[0:3])
 
     def _write_goal(self, ps_q, ps_qd, goal):
-        """The 7-D goal lives in ghost DoFs: marker free joint (left target), then after the arm
-        three slides (right target) and one slide (width); their velocities are zeroed."""
+        """The 7-D goal into its ghost DoFs, their velocities zeroed."""
         q = ps_q.at[7:10].set(goal[0:3]).at[25:29].set(goal[3:7])
         qd = ps_qd.at[6:12].set(0.0).at[23:27].set(0.0)
         return q, qd
@@ -1634,7 +1633,7 @@ class ArmGrasp(ArmBase):
 
     def _step_physics(self, ps, action):
         new = self.pipeline_step(ps, self._ctrl(action))
-        # JaxGCRL: the fingertip targets follow the cube (recomputed after every step)
+        # the fingertip targets follow the cube, so the observed goal is the current one
         q, qd = self._write_goal(new.q, new.qd, self._grasp_goal(new.q[0:3]))
         q = q.at[10:14].set(ps.q[10:14])  # keep the marker's orientation
         return new.replace(qpos=q, q=q, qvel=qd, qd=qd)
@@ -1698,10 +1697,19 @@ REGISTRY: Dict[str, Callable[..., GoalEnv]] = {
 }
 
 
-def default_backend(name: str) -> str:
-    """The physics a task runs on under backend "auto": JaxGCRL's default for it."""
+def _task_class(name: str) -> type:
     factory = REGISTRY[name]
-    return getattr(factory, "func", factory).default_backend
+    return getattr(factory, "func", factory)
+
+
+def default_backend(name: str) -> str:
+    """The physics a task runs on under backend "auto"."""
+    return _task_class(name).default_backend
+
+
+def backends(name: str) -> Tuple[str, ...]:
+    """The backends a task offers."""
+    return tuple(_task_class(name).physics)
 
 
 def make_env(name: str, backend: str = AUTO) -> GoalEnv:
@@ -1712,8 +1720,6 @@ def make_env(name: str, backend: str = AUTO) -> GoalEnv:
     env = REGISTRY[name](backend=default_backend(name) if backend == AUTO else backend)
     env.name = name
     return env
-
-
 # ---------------------------------------------------------------------------------------
 # Rendering: frames of a rollout with MuJoCo's renderer (headless, through EGL or OSMesa)
 # ---------------------------------------------------------------------------------------

@@ -973,7 +973,7 @@ def test_load_model_refuses_a_file_that_is_not_this_runs_model(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
-# JaxGCRL's default backend of every family (ALGOS.md's task table): what --backend auto runs
+# JaxGCRL's default backend of every family (README.md, Environments): what --backend auto runs
 JAXGCRL_BACKEND = {"ant": "spring", "simple": "spring", "humanoid": "spring", "reacher": "generalized",
                    "pusher": "generalized", "cheetah": "mjx", "arm": "mjx", "point": "analytic"}
 
@@ -984,6 +984,17 @@ def test_backend_auto_is_the_physics_of_jaxgcrls_runs():
         assert envs.default_backend(name) == want, name
     args = hcrl.validate(parse(TINY), envs.make_env("point_mass"))
     assert args.backend == "analytic"  # resolved once, and recorded as run (summary.json's config)
+
+
+def test_every_task_refuses_a_backend_it_lacks_in_one_wording_that_names_the_flag_and_the_choices():
+    for name in envs.REGISTRY:
+        offered = envs.backends(name)
+        assert envs.default_backend(name) in offered, name
+        for backend in sorted({"analytic", *envs.BACKENDS} - set(offered)):
+            with pytest.raises(ValueError) as refused:
+                envs.make_env(name, backend)
+            msg = str(refused.value)
+            assert msg == f"--backend {backend!r}: {name} offers {', '.join(offered)} (or auto, its default)", msg
 
 
 def test_importing_prints_nothing_a_user_cannot_use():
