@@ -61,8 +61,8 @@ def check_backend(task: str, backend: str, allowed: Sequence[str]) -> None:
 @dataclasses.dataclass(frozen=True)
 class Physics:
     """How one backend runs a task family. timestep * n_frames (the agent's dt) is the same on
-    every backend of a family: brax's spring and positional pipelines need smaller timesteps,
-    and stronger motors (`gear`) to move the body as the other pipelines do."""
+    every backend of a family: brax's spring and positional pipelines stay stable only with
+    smaller timesteps, and some families use other motor gears there, as brax's own tasks do."""
 
     timestep: float | None  # None: the MJCF's own
     n_frames: int
@@ -200,7 +200,7 @@ class PhysicsGoalEnv(GoalEnv, PipelineEnv):
         qd = s * jax.random.normal(k_qd, (self.sys.qd_size(),))
         return q, qd
 
-    def _link_com(self, ps, i: int) -> jax.Array:
+    def _com(self, ps, i: int) -> jax.Array:
         """World CoM of brax link i (= MuJoCo xipos[i+1]) on every backend."""
         off = self.sys.link.inertia.transform.pos[i]
         return ps.x.pos[i] + brax_math.rotate(off, ps.x.rot[i])
@@ -358,7 +358,6 @@ class Maze:
         if len({len(r) for r in rows}) != 1:
             raise ValueError("maze layout rows differ in length")
         self.scale = scale
-        self.grid = rows
         cells = lambda code: np.array(
             [[i * scale, j * scale] for i, r in enumerate(rows) for j, c in enumerate(r) if c == code],
             np.float32).reshape(-1, 2)
@@ -1053,9 +1052,6 @@ class PusherBase(PhysicsGoalEnv):
         """An object closer than 0.17 to its goal is moved out to 0.17, scaling c about 0."""
         norm = brax_math.safe_norm(c - g)
         return c * jnp.where(norm < 0.17, 0.17 / norm, 1.0)
-
-    def _com(self, ps, i):
-        return self._link_com(ps, i)
 
 
 def _uniform_xy(k_x, k_y, ranges) -> jax.Array:
