@@ -244,7 +244,7 @@ def test_each_stage_objective_is_its_equation(variant, loss_fn, flags, loss):
     args, train, ts, b = nets_and_batch(flags)  # the networks do not depend on the loss or energy
     for energy in ENERGIES:
         args = dataclasses.replace(args, contrastive_loss=loss, energy=energy, logsumexp_penalty=0.37)
-        got, _ = loss_fn(ts.params["critic"], train.nets, args, b)
+        got, _ = loss_fn(ts.params["critic"], train.nets, hcrl.contrast_of(args), b)
         x, y = reference_logits(variant, ts.params["critic"], b)
         L = naive_energy(energy, x, y)
         L = L.T if variant == "fixed" else L
@@ -258,7 +258,7 @@ def test_fixed_goal_sampling_makes_the_earlier_rows_real_negatives():
     over goals would see B equal columns and give no gradient at all)."""
     for loss in ("infonce", "infonce_sym", "sigmoid"):
         args, train, ts, b = nets_and_batch(["--goal-sampling", "fixed", "--contrastive-loss", loss])
-        critic, f = ts.params["critic"], lambda c, b: hcrl.stage2_loss(c, train.nets, args, b)[0]  # noqa: E731
+        critic, f = ts.params["critic"], lambda c, b: hcrl.stage2_loss(c, train.nets, hcrl.contrast_of(args), b)[0]  # noqa: E731
         other = b._replace(s=b.s[::-1] + 1.0, a=-b.a)  # only the earlier (s, a) change
         assert abs(float(f(critic, b)) - float(f(critic, other))) > 1e-5, loss  # float32 noise: ~1e-7
         same_goal = b._replace(g_cmd=jnp.broadcast_to(b.g_cmd[:1], b.g_cmd.shape))
@@ -271,7 +271,8 @@ def test_stop_grad_cuts_exactly_psi1s_stage2_gradient():
     out = {}
     for ablation in ("none", "stop_grad"):
         args, train, ts, b = nets_and_batch(["--ablation", ablation])
-        out[ablation] = jax.value_and_grad(lambda c: hcrl.stage2_loss(c, train.nets, args, b)[0])(ts.params["critic"])
+        c = hcrl.contrast_of(args)
+        out[ablation] = jax.value_and_grad(lambda critic: hcrl.stage2_loss(critic, train.nets, c, b)[0])(ts.params["critic"])
     (v0, g0), (v1, g1) = out["none"], out["stop_grad"]
     assert float(v0) == float(v1)
     for name in ("phi1", "phi2"):
@@ -282,7 +283,7 @@ def test_stop_grad_cuts_exactly_psi1s_stage2_gradient():
 
 
 def grad_norms(loss_fn, critic, nets, args, b):
-    grads = jax.grad(lambda c: loss_fn(c, nets, args, b)[0])(critic)
+    grads = jax.grad(lambda c: loss_fn(c, nets, hcrl.contrast_of(args), b)[0])(critic)
     return {name: float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(g))) for name, g in grads.items()}
 
 
@@ -301,17 +302,20 @@ def test_stage2_gradient_flow(ablation, reached, untouched):
 @pytest.mark.parametrize("argv", [[], ["--ablation", "stop_grad"], ["--ablation", "state_goal"],
                                   ["--goal-sampling", "fixed"], ["--algo", "crl"]])
 def test_each_stage_optimiser_covers_exactly_the_encoders_its_loss_reaches(argv):
-    """critic_reach decides which encoders each stage's Adam updates: it must equal the set
+    """Each Stage's `moves` decides which encoders its Adam updates: it must equal the set
     with a non-zero gradient, or a stage would silently skip (or waste work on) an encoder.
     Adam's moments cover exactly those encoders: per array, or raveled (--flat-adam)."""
     args, train, ts, b = nets_and_batch(argv)
     per_array = hcrl.make_train(dataclasses.replace(args, flat_adam=False), envs.make_env("point_mass"))
     opt_per_array = per_array.init(jax.random.PRNGKey(0)).opt
     losses = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
-    assert set(opt_per_array) - {"actor", "alpha"} == set(hcrl.critic_steps(args))
-    for stage in hcrl.critic_steps(args):
+    stages = hcrl.critic_stages(hcrl.contrast_of(args))
+    assert set(opt_per_array) - {"actor", "alpha"} == {st.name for st in stages}
+    for st in stages:
+        stage = st.name
+        assert st.loss is losses[stage], stage
         g = grad_norms(losses[stage], ts.params["critic"], train.nets, args, b)
-        reach = set(hcrl.critic_reach(args, stage))
+        reach = set(st.moves)
         assert {n for n, v in g.items() if v > 0} == reach, (stage, g)
         assert set(opt_per_array[stage][0].mu) == reach
         size = sum(x.size for n in reach for x in jax.tree.leaves(ts.params["critic"][n]))
@@ -327,7 +331,7 @@ def test_stage1_touches_only_psi():
 def test_actor_loss_has_no_critic_gradient_and_moves_the_actor():
     args, train, ts, b = nets_and_batch()
     p = ts.params
-    f = lambda actor, critic: hcrl.actor_loss(actor, critic, p["log_alpha"], train.nets, args, b.s, b.g,  # noqa: E731
+    f = lambda actor, critic: hcrl.actor_loss(actor, critic, p["log_alpha"], train.nets, hcrl.contrast_of(args), b.s, b.g,  # noqa: E731
                                               jax.random.PRNGKey(3))[0]
     g_actor, g_critic = jax.grad(f, argnums=(0, 1))(p["actor"], p["critic"])
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g_critic))
@@ -359,14 +363,15 @@ def test_actor_loss_is_eq13_and_climbs_the_score(algo):
     for energy in ENERGIES:
         args = dataclasses.replace(args, energy=energy)
         actor, critic, key = ts.params["actor"], ts.params["critic"], jax.random.PRNGKey(3)
-        loss, log_prob = hcrl.actor_loss(actor, critic, jnp.asarray(0.3), train.nets, args, b.s, b.g, key)
+        c = hcrl.contrast_of(args)
+        loss, log_prob = hcrl.actor_loss(actor, critic, jnp.asarray(0.3), train.nets, c, b.s, b.g, key)
         obs = jnp.concatenate([b.s, b.g], -1)
         a, ref_log_prob = np_policy_sample(actor, obs, key)
         ref = np.mean(np.exp(0.3) * ref_log_prob - np_score(algo, energy, critic, b.s, a, b.g))
         np.testing.assert_allclose(float(loss), ref, rtol=1e-4, atol=1e-4, err_msg=energy)
         np.testing.assert_allclose(np.asarray(log_prob), ref_log_prob, rtol=1e-4, atol=1e-4)
         # alpha ~ 0: a step of length 1e-3 along -grad moves the same noise's actions up the score
-        grad = jax.grad(lambda p: hcrl.actor_loss(p, critic, jnp.asarray(-30.0), train.nets, args, b.s, b.g, key)[0])(actor)
+        grad = jax.grad(lambda p: hcrl.actor_loss(p, critic, jnp.asarray(-30.0), train.nets, c, b.s, b.g, key)[0])(actor)
         norm = math.sqrt(sum(float(jnp.sum(x ** 2)) for x in jax.tree.leaves(grad)))
         stepped = jax.tree.map(lambda p, d: p - 1e-3 * d / norm, actor, grad)
         before, after = (np_score(algo, energy, critic, b.s, np_policy_sample(p, obs, key)[0], b.g).mean()
@@ -395,15 +400,15 @@ def reference_update(args, nets, params, opt, b, key, stale=None):
     stale = "stage2" or "actor": that step reads the critic from before the update instead."""
     adam = {"critic": optax.adam(args.critic_lr), "actor": optax.adam(args.actor_lr), "alpha": optax.adam(args.alpha_lr)}
     losses = {"stage1": hcrl.crl_loss} if args.algo == "crl" else {"stage1": hcrl.stage1_loss, "stage2": hcrl.stage2_loss}
-    opt, critic = dict(opt), params["critic"]
-    for stage in hcrl.critic_steps(args):
-        names = hcrl.critic_reach(args, stage)
-        grad = jax.grad(lambda c: losses[stage](c, nets, args, b)[0])(params["critic"] if stale == stage else critic)
+    opt, critic, c = dict(opt), params["critic"], hcrl.contrast_of(args)
+    for st in hcrl.critic_stages(c):
+        stage, names = st.name, st.moves
+        grad = jax.grad(lambda cr: losses[stage](cr, nets, c, b)[0])(params["critic"] if stale == stage else critic)
         upd, opt[stage] = adam["critic"].update({n: grad[n] for n in names}, opt[stage])
         critic = {**critic, **optax.apply_updates({n: critic[n] for n in names}, upd)}
     goal = b.g_cmd if args.goal_sampling == "fixed" else b.g
     (_, log_prob), grad = jax.value_and_grad(hcrl.actor_loss, has_aux=True)(
-        params["actor"], params["critic"] if stale == "actor" else critic, params["log_alpha"], nets, args, b.s, goal, key)
+        params["actor"], params["critic"] if stale == "actor" else critic, params["log_alpha"], nets, c, b.s, goal, key)
     upd, opt["actor"] = adam["actor"].update(grad, opt["actor"])
     grad = jax.grad(hcrl.alpha_loss)(params["log_alpha"], log_prob, -0.5 * b.a.shape[-1])
     upd_alpha, opt["alpha"] = adam["alpha"].update(grad, opt["alpha"])
@@ -892,12 +897,12 @@ def test_global_negatives_give_the_one_device_loss_and_gradient(loss_fn):
     args, train, ts, b = nets_and_batch()
     nets, critic = train.nets, ts.params["critic"]
     rows, whole = jax.sharding.PartitionSpec(hcrl.AXIS), jax.sharding.PartitionSpec()
-    ref_loss, ref_grad = jax.value_and_grad(lambda c: loss_fn(c, nets, args, b)[0])(critic)
+    ref_loss, ref_grad = jax.value_and_grad(lambda c: loss_fn(c, nets, hcrl.contrast_of(args), b)[0])(critic)
     for gn in (True, False):
         a2 = dataclasses.replace(args, num_devices=2, global_negatives=gn)
 
         def per_device(c, b):
-            loss, grad = jax.value_and_grad(lambda c: loss_fn(c, nets, a2, b)[0])(c)
+            loss, grad = jax.value_and_grad(lambda c: loss_fn(c, nets, hcrl.contrast_of(a2), b)[0])(c)
             return jax.lax.pmean(loss, hcrl.AXIS), jax.lax.pmean(grad, hcrl.AXIS)
 
         loss, grad = on_two_devices(per_device, (whole, rows), whole)(critic, b)
@@ -907,7 +912,7 @@ def test_global_negatives_give_the_one_device_loss_and_gradient(loss_fn):
                 np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-6)
         else:  # each half its own negatives: the mean of the two halves' losses
             half = len(b.s) // 2
-            halves = [loss_fn(critic, nets, args, jax.tree.map(lambda x: x[i * half:(i + 1) * half], b))[0]
+            halves = [loss_fn(critic, nets, hcrl.contrast_of(args), jax.tree.map(lambda x: x[i * half:(i + 1) * half], b))[0]
                       for i in (0, 1)]
             np.testing.assert_allclose(loss, np.mean(halves), rtol=1e-5)
             assert abs(float(loss) - float(ref_loss)) > 1e-4  # fewer negatives: another loss
@@ -1100,7 +1105,7 @@ def test_stop_after_seconds_pauses_and_the_run_resumes_exactly(straight, tmp_pat
     on_disk = json.load(open(os.path.join(paused["run_dir"], "summary.json")))
     assert on_disk["status"] == "paused" and on_disk["env_steps"] == 40 and not rows
     assert hcrl.exit_code(on_disk) == hcrl.PAUSED_EXIT == 75 and on_disk["checkpoint"]["env_steps"] == 40
-    monkeypatch.setattr(hcrl, "PROGRESS_SECONDS", 0.0)
+    monkeypatch.setattr(hcrl.runtime, "PROGRESS_SECONDS", 0.0)
     capsys.readouterr()
     resumed = resumable_run(None, "--resume", paused["run_dir"], "--progress-every", "3")
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  epoch")]
