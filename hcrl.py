@@ -516,7 +516,8 @@ def fixed_goal_stage2_loss(critic, nets: Nets, c: Contrast, b: Batch):
         z = jax.lax.stop_gradient(z)
     x = nets.phi1.apply(critic["phi1"], z)
     y = nets.phi2.apply(critic["phi2"], b.g_cmd)
-    logits = energy(c.energy, c.negatives(x, 2), c.negatives(y)).T  # rows: goals; columns: candidates
+    logits = energy(c.energy, c.negatives(x, 2), c.negatives(y))  # [later; earlier] x goals
+    logits = logits.T  # rows: goals (the anchors); columns: their (s, a) candidates
     return critic_objective(c.loss, c.penalty, logits), contrastive_metrics(logits)
 
 

@@ -52,20 +52,25 @@ MUTANTS = {
     "stage1_current_state": ("stage 1 contrasts psi2(s), not psi2(s')",
                              'y = nets.psi2.apply(critic["psi2"], b.s_future)', 'y = nets.psi2.apply(critic["psi2"], b.s)'),
     "stage2_no_psi1": ("stage 2 skips phi1 (psi1 straight to the energy)",
-                       'x = nets.phi1.apply(critic["phi1"], z)\n    y = nets.phi2',
-                       'x = z[..., :args.repr_dim]\n    y = nets.phi2'),
+                       'x = nets.phi1.apply(critic["phi1"], z)\n    y = nets.phi2.apply(critic["phi2"], b.g)\n',
+                       'y = nets.phi2.apply(critic["phi2"], b.g)\n    x = z[..., :y.shape[-1]]\n'),
     "aba1_future_state": ("aba-1 uses psi2(s') instead of psi2(s_t)",
                           'z = nets.psi2.apply(critic["psi2"], b.s)', 'z = nets.psi2.apply(critic["psi2"], b.s_future)'),
     "aba2_moved_stop_grad": ("aba-2's stop-gradient on the goal side instead of psi1",
-                             "        z = jax.lax.stop_gradient(z)\n", "        goals = jax.lax.stop_gradient(goals)\n"),
+                             '        z = jax.lax.stop_gradient(z)\n    x = nets.phi1.apply(critic["phi1"], z)\n'
+                             '    y = nets.phi2.apply(critic["phi2"], b.g)\n',
+                             '        b = b._replace(g=jax.lax.stop_gradient(b.g))\n    x = nets.phi1.apply(critic["phi1"], z)\n'
+                             '    y = nets.phi2.apply(critic["phi2"], b.g)\n'),
     "aba2_stop_grad_after_phi1": ("aba-2's stop-gradient after phi1 (cuts phi1 too)",
-                                  'x = nets.phi1.apply(critic["phi1"], z)\n    y = nets.phi2',
-                                  'x = nets.phi1.apply(critic["phi1"], z)\n    x = jax.lax.stop_gradient(x) if args.ablation == "stop_grad" else x\n    y = nets.phi2'),
+                                  'x = nets.phi1.apply(critic["phi1"], z)\n    y = nets.phi2.apply(critic["phi2"], b.g)\n',
+                                  'x = nets.phi1.apply(critic["phi1"], z)\n    x = jax.lax.stop_gradient(x) if c.ablation == "stop_grad" else x\n'
+                                  '    y = nets.phi2.apply(critic["phi2"], b.g)\n'),
     "fixed_earlier_rows_dropped": ("fixed goals: earlier (s, a) dropped from the loss",
                                    "logits = logits.T  # rows", "logits = logits[: logits.shape[1]].T  # rows"),
-    "fixed_goal_hindsight": ("fixed goals: stage 2 gets the hindsight goal", "goals = b.g_cmd", "goals = b.g"),
+    "fixed_goal_hindsight": ("fixed goals: stage 2 gets the hindsight goal", 'nets.phi2.apply(critic["phi2"], b.g_cmd)',
+                             'nets.phi2.apply(critic["phi2"], b.g)'),
     "actor_goal_fixed": ("fixed goals: the actor gets the hindsight goal",
-                         'g = b.g_cmd if args.goal_sampling == "fixed" else b.g', "g = b.g"),
+                         "g = b.g_cmd if c.fixed_goals else b.g", "g = b.g"),
     "goal_from_current_state": ("Batch.g from s_t, not s_t'", "g=obs_f[:, jnp.asarray(goal_indices)]",
                                 "g=obs[:, jnp.asarray(goal_indices)]"),
     "g_cmd_from_future": ("Batch.g_cmd from o_t'", "g_cmd=obs[:, state_dim:]", "g_cmd=obs_f[:, state_dim:]"),
@@ -77,22 +82,22 @@ MUTANTS = {
     "actor_log_alpha": ("actor loss weighs log pi by log_alpha", "loss = jnp.mean(jnp.exp(log_alpha) * log_prob - q)",
                         "loss = jnp.mean(log_alpha * log_prob - q)"),
     "actor_critic_gradient": ("actor loss moves the critic too (stop-gradient dropped)",
-                              "q = score(jax.lax.stop_gradient(critic), nets, args, s, a, g)",
-                              "q = score(critic, nets, args, s, a, g)"),
-    "score_skips_phi1": ("the actor's score skips phi1", '    if args.algo == "hcrl":\n        x = nets.phi1.apply(critic["phi1"], x)\n',
+                              "q = score(jax.lax.stop_gradient(critic), nets, c, s, a, g)",
+                              "q = score(critic, nets, c, s, a, g)"),
+    "score_skips_phi1": ("the actor's score skips phi1", '    if c.two_stage:\n        x = nets.phi1.apply(critic["phi1"], x)\n',
                          ""),
     "tanh_correction": ("log pi without the tanh correction", " - jnp.log(1 - a**2 + 1e-6)", ""),
     "alpha_sign": ("alpha loss with the wrong sign", "jnp.mean(jax.lax.stop_gradient(-log_prob - target_entropy))",
                    "jnp.mean(jax.lax.stop_gradient(log_prob + target_entropy))"),
     "stage2_stale_psi1": ("stage 2 on the critic from before stage 1",
-                          'critic, loss2, m2 = step(stage2_loss, "stage2", critic)',
-                          'critic, loss2, m2 = step(stage2_loss, "stage2", {**critic, "psi1": params["critic"]["psi1"]})'),
+                          "moved = {n: critic[n] for n in stage.moves}",
+                          'moved = {n: (params["critic"] if stage.name == "stage2" else critic)[n] for n in stage.moves}'),
     "actor_stale_critic": ("the actor on the critic from before the update",
-                           'params["actor"], critic, params["log_alpha"], nets, args, b.s, g, k_actor)',
-                           'params["actor"], params["critic"], params["log_alpha"], nets, args, b.s, g, k_actor)'),
+                           'params["actor"], critic, params["log_alpha"], nets, c, b.s, g, key, normal)',
+                           'params["actor"], params["critic"], params["log_alpha"], nets, c, b.s, g, key, normal)'),
     "stage2_no_grad_into_psi1": ("stage 2's Adam leaves psi1 alone",
-                                 'first = {"state_goal": ("psi2",), "stop_grad": ()}.get(args.ablation, ("psi1",))',
-                                 'first = {"state_goal": ("psi2",), "stop_grad": ()}.get(args.ablation, ())'),
+                                 'first = {"state_goal": ("psi2",), "stop_grad": ()}.get(c.ablation, ("psi1",))',
+                                 'first = {"state_goal": ("psi2",), "stop_grad": ()}.get(c.ablation, ())'),
 }
 
 
@@ -102,7 +107,7 @@ def run_one(name, old, new, out_dir):
         return "not applied", f"{src.count(old)} matches", 0.0
     work = os.path.join(out_dir, name)
     os.makedirs(work)
-    for f in ("hcrl.py", "envs.py", "test_hcrl.py", "pytest.ini"):
+    for f in ("hcrl.py", "runtime.py", "envs.py", "test_hcrl.py", "pytest.ini"):
         shutil.copy(os.path.join(HERE, f), work)
     open(os.path.join(work, "hcrl.py"), "w").write(src.replace(old, new))
     os.symlink(os.path.join(HERE, ".jax_cache"), os.path.join(work, ".jax_cache"))  # shared compile cache

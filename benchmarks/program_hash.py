@@ -7,7 +7,6 @@ card; that is how a change meant to leave the one-device path alone is checked (
     python benchmarks/program_hash.py --src runs/old   # another copy of hcrl.py and envs.py
 """
 import argparse
-import dataclasses
 import hashlib
 import os
 import sys
@@ -34,8 +33,6 @@ for cfg in a.configs:
     env = envs.make_env(name)
     args = hcrl.validate(hcrl.Args(env=name, algo=algo, num_envs=4, num_eval_envs=4, batch_size=4, episode_length=9,
                                    unroll_length=4, min_replay_size=8, max_replay_size=40, hidden_dim=16), env)
-    if algo in ("hcrl", "crl"):
-        args = dataclasses.replace(args, energy=env.energy)
     train = hcrl.make_train(args, env)
     keys = jax.random.split(jax.random.PRNGKey(0), 1)
     ts = jax.eval_shape(hcrl.over_seeds(train.init, 1), keys)
