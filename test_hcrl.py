@@ -1105,7 +1105,7 @@ def test_stop_after_seconds_pauses_and_the_run_resumes_exactly(straight, tmp_pat
     on_disk = json.load(open(os.path.join(paused["run_dir"], "summary.json")))
     assert on_disk["status"] == "paused" and on_disk["env_steps"] == 40 and not rows
     assert hcrl.exit_code(on_disk) == hcrl.PAUSED_EXIT == 75 and on_disk["checkpoint"]["env_steps"] == 40
-    monkeypatch.setattr(hcrl.runtime, "PROGRESS_SECONDS", 0.0)
+    monkeypatch.setattr(hcrl, "PROGRESS_SECONDS", 0.0)
     capsys.readouterr()
     resumed = resumable_run(None, "--resume", paused["run_dir"], "--progress-every", "3")
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  epoch")]

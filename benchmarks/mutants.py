@@ -107,7 +107,7 @@ def run_one(name, old, new, out_dir):
         return "not applied", f"{src.count(old)} matches", 0.0
     work = os.path.join(out_dir, name)
     os.makedirs(work)
-    for f in ("hcrl.py", "runtime.py", "envs.py", "test_hcrl.py", "pytest.ini"):
+    for f in ("hcrl.py", "envs.py", "test_hcrl.py", "pytest.ini"):
         shutil.copy(os.path.join(HERE, f), work)
     open(os.path.join(work, "hcrl.py"), "w").write(src.replace(old, new))
     os.symlink(os.path.join(HERE, ".jax_cache"), os.path.join(work, ".jax_cache"))  # shared compile cache
