@@ -70,6 +70,9 @@ hcrl.py (the goal-env glue), so a task stays a pure function of (rng) and (state
 #   actuators, equality, contact pairs, timestep 0.002 x 25, iterations 6 / ls 12, implicitfast,
 #   impratio 10 (binpick). Bodies are written already in brax-fused order (cube, goal_marker,
 #   link1..7, fingers; hand folded into link7), so plain MuJoCo and brax see the same model.
+#   The hand fold uses brax's fusion arithmetic (6-decimal printing) and the action-to-target
+#   constants are float32 as JaxGCRL's: from the same state and actions every arm task then
+#   steps bit for bit like JaxGCRL 0.2.8 on CPU (benchmarks/arm_parity.py, BENCHMARKS.md).
 # - arm_*: panda class defaults. JaxGCRL's brax fusion dropped `childclass="panda"` (§1.2, §8.9),
 #   so what actually trained had joints 1-7 with armature 0, damping 0 and joints 1, 3, 5, 7
 #   unlimited. We reproduce what ran (default); `panda_defaults=True` gives the intended
@@ -88,14 +91,13 @@ hcrl.py (the goal-env glue), so a task stays a pure function of (rng) and (state
 # - arm_grasp: initial finger vector fixed: 0.04 goes into both finger slides and 0 into the
 #   fingertip hinges (JaxGCRL put 0.04 into the left-fingertip hinge, §8.10); the width target is
 #   goal[6] (JaxGCRL indexed goal[9], which JAX clamps to goal[6]: same value); the goal is
-#   recomputed from the post-step cube after every step and stored in ghost DoFs (the marker's
-#   free joint plus 3 + 1 non-colliding gravcomp slides after the arm: nq 29, JaxGCRL 25; obs
-#   indices unchanged), so the obs goal is current (JaxGCRL's obs goal was one step stale) and
-#   `with_goal` can command any 7-D goal;
+#   recomputed from the post-step cube after every step and stored in the physics state (the
+#   marker's free joint: left target; two mocap bodies: right target, width; nq 25 and nv 23 as
+#   JaxGCRL, since extra DoFs alone change MJX's float32 results), so the obs goal is current
+#   (JaxGCRL's obs goal was one step stale) and `with_goal` can command any 7-D goal;
 #   the fingertip midpoint is compared with the goal's midpoint of the two fingertip targets,
 #   which equals the cube for the commanded goal (JaxGCRL: obs cube), so relabelled goals stay
-#   consistent. The fingertip bodies' inertial/hinge axis are not documented: ours are a 1 g
-#   point mass on a z hinge with range +-1e-4 (armature 0.1, damping 5) - UNVERIFIED.
+#   consistent. Fingertips, marker geoms and cube start are JaxGCRL's panda_grasp.xml.
 # - arm_*: actions are not clipped (as JaxGCRL); MuJoCo clamps each target to its ctrlrange.
 
 from __future__ import annotations
@@ -214,11 +216,16 @@ def _mujoco_warnings_dropped(prefix: str):
 class PhysicsGoalEnv(GoalEnv, PipelineEnv):
     """A GoalEnv whose physics is a brax pipeline (MJX by default) built from MJCF."""
 
+    fuse_bodies: bool = True
+
     def __init__(self, xml: str, backend: str, n_frames: int, opt: Dict | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"--backend {backend!r}: choose one of {BACKENDS}")
         with _mujoco_warnings_dropped("compiler attribute 'settotalmass' is deprecated"):
-            sys = mjcf.loads(xml)  # brax's loader fuses joint-less bodies, as JaxGCRL's models are
+            if self.fuse_bodies:  # brax's loader fuses joint-less bodies, as JaxGCRL's models are
+                sys = mjcf.loads(xml)
+            else:  # MJCF written already fused that keeps joint-less (mocap) bodies
+                sys = mjcf.load_model(mujoco.MjModel.from_xml_string(xml))
         if opt:
             sys = sys.tree_replace(opt)
         PipelineEnv.__init__(self, sys, backend=backend, n_frames=n_frames)
@@ -1243,19 +1250,15 @@ HAND_POS = np.array([0.0, 0.0, 0.107])  # hand in the link7 frame (fused into li
 HAND_QUAT = np.array([0.9238795, 0.0, 0.0, -0.3826834])
 
 
-def _quat_mul(a, b) -> np.ndarray:
-    out = np.zeros(4)
-    mujoco.mju_mulQuat(out, np.asarray(a, float), np.asarray(b, float) / np.linalg.norm(b))
-    return out
-
-
 def _in_hand(pos, quat=(1, 0, 0, 0)) -> Tuple[str, str]:
-    """Fold a pose given in the (fused-away) hand frame into the link7 frame."""
-    p = np.zeros(3)
-    mujoco.mju_rotVecQuat(p, np.asarray(pos, float), HAND_QUAT)
-    p += HAND_POS
-    q = _quat_mul(HAND_QUAT, quat)
-    f = lambda v: " ".join(f"{x:.9g}" for x in v)
+    """Fold a pose given in the (fused-away) hand frame into the link7 frame the way brax's
+    loader fuses a joint-less body: its numpy rotation and product of the quats as written (not
+    normalised), printed with '%f' (6 decimals). MuJoCo's own exact fold differs by ~2e-7 in
+    the finger and hand-capsule quats, and that split arm_binpick_easy's contact-rich
+    trajectory from JaxGCRL's within 15 steps (benchmarks/arm_parity.py)."""
+    p = HAND_POS + brax_math.rotate_np(np.asarray(pos, float), HAND_QUAT)
+    q = brax_math.quat_mul_np(HAND_QUAT, np.asarray(quat, float))
+    f = lambda v: " ".join("%f" % x for x in v)
     return f(p), f(q)
 
 
@@ -1276,6 +1279,7 @@ def panda_xml(
     impratio: float | None = None,
     panda_defaults: bool = False,
     ghost_bodies: Sequence[str] = (),
+    marker_quat: str | None = None,
 ) -> str:
     """A JaxGCRL panda_*.xml rebuilt with primitive geoms, in brax-fused body order."""
     if panda_defaults:  # Menagerie class defaults, as the XML intended
@@ -1290,10 +1294,13 @@ def panda_xml(
     def finger(side, pos, quat, jname):
         tip = ""
         if fingertips:
+            # JaxGCRL's panda_grasp.xml: a classless hinge (MuJoCo defaults: z axis, armature 0,
+            # damping 0) and a red 5 mm box that gives the body its mass (1 g) and inertia
             tip = (f'<body name="{side}_fingertip" pos="0 0.005 0.07">'
-                   f'<inertial mass="0.001" pos="0 0 0" diaginertia="1e-7 1e-7 1e-7"/>'
-                   f'<joint name="{side}_fingertip_joint" type="hinge" axis="0 0 1" range="-1e-4 1e-4" '
-                   f'armature="0.1" damping="5"/></body>')
+                   f'<joint name="{side}_fingertip_joint" type="hinge" axis="0 0 1" range="-0.0001 0.0001" '
+                   f'armature="0" damping="0"/>'
+                   f'<geom name="{side}_fingertip_geom" type="box" size="0.005 0.005 0.005" rgba="1 0 0 1" '
+                   f'contype="0" conaffinity="0"/></body>')
         return (f'<body name="{side}_finger" pos="{pos}" quat="{quat}">'
                 f'<inertial mass="0.015" pos="0 0 0" diaginertia="2.375e-6 2.375e-6 7.5e-7"/>'
                 f'<joint name="{jname}" type="slide" axis="0 1 0" range="0 0.05" armature="0.1" damping="5"/>'
@@ -1323,7 +1330,8 @@ def panda_xml(
         cube = (f'<body name="cube" pos="{" ".join(map(str, cube_pos))}"><freejoint name="cube_joint"/>'
                 f'<geom name="cube_geom" type="box" size="0.03 0.03 0.03" density="1000" rgba="0 0.4 0 1" '
                 f'contype="0" conaffinity="0"/></body>')
-    marker = (f'<body name="goal_marker" pos="{" ".join(map(str, marker_pos))}" gravcomp="1">'
+    quat = f' quat="{marker_quat}"' if marker_quat else ""
+    marker = (f'<body name="goal_marker" pos="{" ".join(map(str, marker_pos))}"{quat} gravcomp="1">'
               f'<freejoint name="goal_joint"/>{marker_geoms}</body>')
     world = "".join([
         '<light name="top" pos="0 0 2" mode="trackcom"/>',
@@ -1406,8 +1414,10 @@ class ArmBase(PhysicsGoalEnv):
         self._arm_q = 7 + self.marker_qpos  # joint1..7 follow the marker's 7 qpos
         if self.has_gripper:
             self._fingers = (names.index("left_finger"), names.index("right_finger"))
-        mid = (ARM_TARGET_MIN + ARM_TARGET_MAX) / 2
-        half = (ARM_TARGET_MAX - ARM_TARGET_MIN) / 2
+        # in float32, as JaxGCRL computes them: the float64 values round 1 ulp away on joints 1
+        # and 6, and that alone splits a contact-rich rollout (benchmarks/arm_parity.py)
+        lo, hi = ARM_TARGET_MIN.astype(np.float32), ARM_TARGET_MAX.astype(np.float32)
+        mid, half = (lo + hi) / np.float32(2), (hi - lo) / np.float32(2)
         self._target_mid, self._target_half = jnp.asarray(mid), jnp.asarray(half)
 
     @property
@@ -1533,7 +1543,7 @@ class ArmPush(ArmCubeTask):
         marker = (-0.3, 0.6, 0.07) if kind == "easy" else (-0.25, 0.65, 0.07)
         xml = panda_xml(
             cube_pos=(-c, y, 0.07), marker_pos=marker, marker_geoms=MARKER_BOX,
-            world_geoms=[_pad("binA", -c, y, n, "0 0.2 0.8 1"), _pad("binB", c, y, n, "0.8 0 0 1")],
+            world_geoms=[_pad("binA_floor", -c, y, n, "0 0.2 0.8 1"), _pad("binB_floor", c, y, n, "0.8 0 0 1")],
             pairs=PUSH_PAIRS, panda_defaults=panda_defaults)
         super().__init__(xml, backend)
 
@@ -1571,8 +1581,8 @@ class ArmGrasp(ArmBase):
     """`arm_grasp`: close the fingertips on opposite sides of the cube.
 
     goal (7) = [left-tip target = cube + (0.0375, 0, 0), right-tip target = cube - (0.0375, 0, 0),
-    width 0.075], recomputed from the cube after every step and held in ghost DoFs
-    (q[7:10] marker, q[25:28] goal_right slides, q[28] goal_width slide). Success (JaxGCRL's compound rule): fingertip
+    width 0.075], recomputed from the cube after every step and held in the physics state
+    (q[7:10] marker, mocap_pos[0] goal_right, mocap_pos[1, 0] goal_width). Success (JaxGCRL's compound rule): fingertip
     midpoint within 0.05 of the targets' midpoint (= the cube) AND |width - 0.075| < 0.02; easy
     (0.15, 0.05). `goal_distance` returns max(d_mid / 0.05, d_width / 0.02), so success is
     exactly goal_distance < goal_reach_thresh = 1.0. A relabelling reward must therefore use
@@ -1580,6 +1590,7 @@ class ArmGrasp(ArmBase):
     (the same holds for pusher2, whose goal_distance is the max over the two objects)."""
 
     name = "arm_grasp"
+    fuse_bodies = False  # keep the mocap goal bodies (the MJCF is written in fused form)
     state_dim = 24
     goal_indices = tuple(range(16, 23))  # left tip xyz, right tip xyz, tip distance
     goal_reach_thresh = 1.0  # on the normalised compound distance (see goal_distance)
@@ -1594,26 +1605,28 @@ class ArmGrasp(ArmBase):
     _finger_dofs = np.array([19, 21])  # the two finger slides (not the fingertip hinges)
 
     def __init__(self, backend: str = "mjx", panda_defaults: bool = False):
-        marker = ('<geom name="goal_marker_geom" type="box" size="0.01 0.01 0.01" rgba="0.3 1 0.3 1" '
-                  'contype="0" conaffinity="0"/>')  # on the left target (goal_right: the right one)
-        ghost = ('<body name="goal_right" gravcomp="1">'
-                 + "".join(f'<joint name="goal_right_{a}" type="slide" axis="{ax}" armature="0.1"/>'
-                           for a, ax in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")))
-                 + '<geom name="goal_right_geom" type="box" size="0.01 0.01 0.01" rgba="0.3 1 0.3 0.5" '
-                   'contype="0" conaffinity="0"/></body>'
-                 '<body name="goal_width" pos="0 0 -1" gravcomp="1">'
-                 '<joint name="goal_width_slide" type="slide" axis="1 0 0" armature="0.1"/>'
-                 '<geom type="sphere" size="0.005" group="3" contype="0" conaffinity="0"/></body>')
+        # JaxGCRL's marker: a box on the left target and one 0.07 away (+y in the marker frame,
+        # turned 90 degrees about z: -x in the world, near the right target)
+        marker = ('<geom name="left_finger_goal_geom" type="box" size="0.005 0.005 0.005" rgba="1 0.2 0.2 1" '
+                  'contype="0" conaffinity="0"/>'
+                  '<geom name="right_finger_goal_geom" type="box" pos="0 0.07 0" size="0.005 0.005 0.005" '
+                  'rgba="1 0.2 0.2 1" contype="0" conaffinity="0"/>')
+        # the rest of the goal in two mocap bodies (no DoFs: extra DoFs, even massless ones,
+        # change the size of MJX's float32 linear algebra and with it JaxGCRL's trajectory)
+        mocap = ('<body name="goal_right" mocap="true"><geom name="goal_right_geom" type="box" '
+                 'size="0.005 0.005 0.005" rgba="1 0.2 0.2 0.5" contype="0" conaffinity="0"/></body>'
+                 '<body name="goal_width" mocap="true" pos="0 0 -1"><geom type="sphere" size="0.005" '
+                 'group="3" contype="0" conaffinity="0"/></body>')
         xml = panda_xml(
-            cube_pos=(0.0, 0.6, 0.07), marker_pos=(0.0375, 0.6, 0.07), marker_geoms=marker,
-            fingertips=True, world_geoms=[_pad("binA", 0.0, 0.6, 0.3, "0 0.2 0.8 1")],
-            pairs=PUSH_PAIRS, panda_defaults=panda_defaults, ghost_bodies=[ghost])
+            cube_pos=(0.0, 0.6, 0.07), marker_pos=(0.0375, 0.6, 0.07), marker_geoms=marker, marker_quat="1 0 0 1",
+            fingertips=True, world_geoms=[_pad("binA_floor", 0.0, 0.6, 0.3, "0 0.2 0.8 1")],
+            pairs=PUSH_PAIRS, panda_defaults=panda_defaults, ghost_bodies=[mocap])
         super().__init__(xml, backend)
         names = list(self.sys.link_names)
         self._tips = (names.index("left_fingertip"), names.index("right_fingertip"))
 
     def _home_q(self):
-        return jnp.array([*PANDA_HOME, 0.04, 0.0, 0.04, 0.0, 0.0, 0.0, 0.0, 0.0])  # + ghost goal
+        return jnp.array([*PANDA_HOME, 0.04, 0.0, 0.04, 0.0])
 
     def _grasp_goal(self, cube):
         off = jnp.array([self.tip_offset, 0.0, 0.0])
@@ -1622,33 +1635,35 @@ class ArmGrasp(ArmBase):
     def _sample_goal(self, rng, q):
         return self._grasp_goal(q[0:3])
 
-    def _write_goal(self, ps_q, ps_qd, goal):
-        """The 7-D goal lives in ghost DoFs: marker free joint (left target), then after the arm
-        three slides (right target) and one slide (width); their velocities are zeroed."""
-        q = ps_q.at[7:10].set(goal[0:3]).at[25:29].set(goal[3:7])
-        qd = ps_qd.at[6:12].set(0.0).at[23:27].set(0.0)
-        return q, qd
+    def _write_goal(self, ps, goal, marker_quat=None):
+        """The 7-D goal: marker free joint position (left target, velocity zeroed), mocap 0
+        (right target), mocap 1's x (width)."""
+        q = ps.q.at[7:10].set(goal[0:3])
+        if marker_quat is not None:
+            q = q.at[10:14].set(marker_quat)
+        qd = ps.qd.at[6:12].set(0.0)
+        mocap = ps.mocap_pos.at[0].set(goal[3:6]).at[1, 0].set(goal[6])
+        return ps.replace(qpos=q, q=q, qvel=qd, qd=qd, mocap_pos=mocap)
 
-    def _place_goal(self, q, goal):
-        return self._write_goal(q, jnp.zeros(self.sys.qd_size()), goal)[0]
+    def _reset_physics(self, rng):
+        ps = super()._reset_physics(rng)  # places goal[0:3] (the marker) before pipeline_init
+        return self._write_goal(ps, self._grasp_goal(ps.q[0:3]))
 
     def _step_physics(self, ps, action):
         new = self.pipeline_step(ps, self._ctrl(action))
         # JaxGCRL: the fingertip targets follow the cube (recomputed after every step)
-        q, qd = self._write_goal(new.q, new.qd, self._grasp_goal(new.q[0:3]))
-        q = q.at[10:14].set(ps.q[10:14])  # keep the marker's orientation
-        return new.replace(qpos=q, q=q, qvel=qd, qd=qd)
+        return self._write_goal(new, self._grasp_goal(new.q[0:3]), marker_quat=ps.q[10:14])
 
     def with_goal(self, state, goal):
         ps = state.pipeline_state
-        q, qd = self._write_goal(ps.q, ps.qd, goal)
-        return self._state(self.pipeline_init(q, qd))
+        ps = self.pipeline_init(self._place_goal(ps.q, goal), ps.qd.at[6:12].set(0.0))
+        return self._state(self._write_goal(ps, goal))
 
     def _obs(self, ps):
         lt, rt = ps.x.pos[self._tips[0]], ps.x.pos[self._tips[1]]
         width = jnp.linalg.norm(rt - lt)[None]
         force = 0.1 * jnp.mean(ps.qfrc_actuator[self._finger_dofs], keepdims=True)
-        goal = jnp.concatenate([ps.q[7:10], ps.q[25:29]])
+        goal = jnp.concatenate([ps.q[7:10], ps.mocap_pos[0], ps.mocap_pos[1, :1]])
         return jnp.concatenate([ps.q[0:3], ps.q[14:21], *self._eef(ps), lt, rt, width, force, goal])
 
     def _grasp_errors(self, obs):
@@ -1734,6 +1749,8 @@ def render(env: GoalEnv, states, width: int = 240, height: int = 180) -> np.ndar
     frames = []
     for t in range(q.shape[0]):
         data.qpos[:], data.qvel[:] = q[t], qd[t]
+        if model.nmocap:  # goal bodies held in mocap (arm_grasp)
+            data.mocap_pos[:] = np.asarray(states.pipeline_state.mocap_pos[t])
         mujoco.mj_forward(model, data)
         camera.lookat[:] = data.xpos[1]  # follow the first body (torso, arm base, ...)
         renderer.update_scene(data, camera)

@@ -696,6 +696,55 @@ def test_unknown_env_lists_valid_names():
         envs.make_env("no_such_env")
 
 
+def test_arm_hand_fold_is_brax_fusion():
+    """The hand is folded into link7 with brax's own fusion arithmetic (6-decimal printing): MuJoCo's
+    exact fold is ~2e-7 off in the finger quats, which split arm_binpick_easy from JaxGCRL's run."""
+    from brax.io import mjcf
+    import xml.etree.ElementTree as ET
+    q = " ".join(map(str, envs.HAND_QUAT))
+    xml = (f'<mujoco><worldbody><body name="l7"><joint/><body name="hand" pos="0 0 0.107" quat="{q}">'
+           '<geom name="g" size="0.04 0.06" type="capsule" pos="0 0 0.035" quat="1 1 0 0"/>'
+           '<body name="lf" pos="0 0 0.0584"><joint/></body>'
+           '<body name="rf" pos="0 0 0.0584" quat="0 0 0 1"><joint/></body></body></body></worldbody></mujoco>')
+    fused = ET.fromstring(mjcf.fuse_bodies(xml))
+    for name, args in (("g", ((0, 0, 0.035), (1, 1, 0, 0))), ("lf", ((0, 0, 0.0584),)),
+                       ("rf", ((0, 0, 0.0584), (0, 0, 0, 1)))):
+        el = fused.find(f".//*[@name='{name}']")
+        assert envs._in_hand(*args) == (el.get("pos"), el.get("quat"))
+
+
+def test_arm_action_targets_are_float32_like_jaxgcrls():
+    """JaxGCRL maps actions to joint targets in float32; float64 constants round 1 ulp away."""
+    env = envs.ArmReach()
+    lo, hi = envs.ARM_TARGET_MIN.astype(np.float32), envs.ARM_TARGET_MAX.astype(np.float32)
+    np.testing.assert_array_equal(np.asarray(env._target_mid), (lo + hi) / np.float32(2))
+    np.testing.assert_array_equal(np.asarray(env._target_half), (hi - lo) / np.float32(2))
+    assert np.asarray(env._target_mid)[0] != np.float32((envs.ARM_TARGET_MIN[0] + envs.ARM_TARGET_MAX[0]) / 2)
+
+
+def test_arm_grasp_model_is_jaxgcrls():
+    """Fingertips as panda_grasp.xml (classless hinge: no armature or damping; a 5 mm box of 1 g),
+    and no DoF beyond JaxGCRL's 25 q / 23 qd: the goal's rest lives in two mocap bodies (extra
+    DoFs, even massless, change MJX's float32 arithmetic and so the trajectory)."""
+    env = envs.ArmGrasp()
+    m = env.sys.mj_model
+    assert (m.nq, m.nv, m.nmocap) == (25, 23, 2)
+    for side in ("left", "right"):
+        j = m.joint(f"{side}_fingertip_joint")
+        assert m.dof_armature[j.dofadr[0]] == 0 and m.dof_damping[j.dofadr[0]] == 0
+        np.testing.assert_allclose(j.range, [-1e-4, 1e-4])
+        b = m.body(f"{side}_fingertip")
+        np.testing.assert_allclose(b.mass, [0.001])
+        np.testing.assert_allclose(b.inertia, [0.001 * 2e-4 / 12] * 3)
+    if not os.environ.get("HCRL_ALL_ENVS"):
+        return  # the goal round trip below compiles reset and with_goal (heavy, as env_probe's tasks)
+    s = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    cube = np.asarray(s.obs[0:3])
+    np.testing.assert_allclose(s.obs[24:], np.r_[cube + [0.0375, 0, 0], cube - [0.0375, 0, 0], 0.075], atol=1e-6)
+    goal = jnp.arange(7, dtype=jnp.float32) / 10
+    np.testing.assert_allclose(jax.jit(env.with_goal)(s, goal).obs[24:], goal, atol=1e-6)
+
+
 def test_render_ant_frames():
     """MuJoCo's headless renderer draws the task (skipped where this machine has no OpenGL)."""
     env = envs.make_env("ant")
