@@ -1052,6 +1052,11 @@ def pusher_xml(n_objects: int = 1) -> str:
         '<joint name="goal_slidez" type="slide" pos="0 0 0" axis="0 0 1" range="-10.3213 10.3" damping="0.5"/>'))
     if n_objects == 1:
         return ET.tostring(root, encoding="unicode")
+    # JaxGCRL's pusher2.xml predates brax's vel_damping -1 (brax's default is 0); only the spring
+    # and positional pipelines read it (velocity scaled by exp(vel_damping * dt) per substep)
+    custom = root.find("custom")
+    for n in custom.findall("numeric[@name='vel_damping']"):
+        custom.remove(n)
     obj, goal = worldbody.find("body[@name='object']"), worldbody.find("body[@name='goal']")
     worldbody.remove(obj)
     worldbody.remove(goal)

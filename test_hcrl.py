@@ -745,6 +745,14 @@ def test_arm_grasp_model_is_jaxgcrls():
     np.testing.assert_allclose(jax.jit(env.with_goal)(s, goal).obs[24:], goal, atol=1e-6)
 
 
+def test_pusher2_has_jaxgcrls_vel_damping():
+    """JaxGCRL's pusher2.xml has no vel_damping (0); brax's pusher.xml now says -1 (spring and
+    positional read it). pusher_easy/hard keep brax's file as it is."""
+    from brax.io import mjcf
+    assert mjcf.loads(envs.pusher_xml(2)).vel_damping == 0.0
+    assert mjcf.loads(envs.pusher_xml(1)).vel_damping == mjcf.load(envs.brax_asset("pusher.xml")).vel_damping
+
+
 def test_render_ant_frames():
     """MuJoCo's headless renderer draws the task (skipped where this machine has no OpenGL)."""
     env = envs.make_env("ant")
