@@ -643,6 +643,9 @@ def test_sampled_offsets_follow_gamma_k():
 # ---------------------------------------------------------------------------------------
 # Env invariants, for every registered task (one compiled probe per task)
 # ---------------------------------------------------------------------------------------
+ENV_PROBE_OPTIONS = {"xla_backend_optimization_level": 3}  # XLA's default, which the suite turns off
+
+
 def env_probe(name):
     """The task and one jitted probe of it. Not kept after its test: each compiled MJX program
     holds 1,200-1,700 memory maps of JIT code, and one process keeping every task's would pass
@@ -671,8 +674,6 @@ def env_probe(name):
 
     return env, jax.jit(f).lower(jax.random.PRNGKey(0)).compile(compiler_options=ENV_PROBE_OPTIONS)
 
-
-ENV_PROBE_OPTIONS = {"xla_backend_optimization_level": 3}  # XLA's default, which the suite turns off
 
 
 # The default suite probes one or more tasks of every family; the heavier members of the arm,
