@@ -24,7 +24,8 @@
 #                   precisions; 1 and 5 seeds: benchmarks/update_speed.py) from UTREE (default
 #                   .trees/issue21: `mkdir -p .trees/issue21 && git archive issue21-speed hcrl.py envs.py
 #                   pallas_mlp.py benchmarks/update_speed.py | tar -x -C .trees/issue21` while the branch
-#                   is unmerged; `.` once it is), USEEDS seed counts (default "1 5"): update_speed.json
+#                   is unmerged; `.` once it is), USEEDS seed counts (default "1 5"), UVARIANTS the variants
+#                   (default: all): update_speed.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
 #                   §14d): env_profile_gpu.jsonl
@@ -38,6 +39,12 @@
 #                   per group of every row (default: each row's estimate), REPRO_ARGS more flags of `run`
 #                   (--no-new-rows for the last call on a machine, --multi-call for the rows whose one
 #                   seed takes more than a call, --dry-run)
+#   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
+#                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
+#                   beside ours from UTREE (default .trees/issue21), one run per item of SBS (default
+#                   below): anchor:BACKEND, or ALGO:BACKEND[:fused][:pallas][:bf16][:noat][:sN] (N seeds;
+#                   noat: XLA's GEMM autotuning off, for compile time);
+#                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
 OUT=${OUT:-out}; mkdir -p "$OUT/runs"
@@ -94,11 +101,34 @@ spread) for rep in $(seq "${REPS:-2}"); do
   tar czf "$OUT/spread.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d spread_*) && rm -f "$OUT"/spread_* ;;
 update_speed) u=${UTREE:-.trees/issue21}/benchmarks/update_speed.py
   [ -f "$u" ] || { echo "update_speed: no $u (see STAGE=update_speed above)"; exit 2; }
-  timeout ${LIMIT:-560} python3 "$u" --seeds ${USEEDS:-1 5} --out "$OUT/update_speed.json" 2>&1 | grep -v "^$" ;;
+  timeout ${LIMIT:-560} python3 "$u" --seeds ${USEEDS:-1 5} ${UVARIANTS:+--variants $UVARIANTS} --trace --out "$OUT/update_speed.json" 2>&1 | grep -v "^$" ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget 540 --out "$OUT/env_profile_gpu.jsonl" --variants \
     "default,cmdbuf,cmdbuf_min1,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6" \
     2>&1 | grep -v "^$" ;;
+side_by_side) ut=${UTREE:-.trees/issue21}; mkdir -p "$OUT/sbs"
+  [ -f "$ut/hcrl.py" ] && [ -f .anchor/run_anchor.sh ] || { echo "side_by_side: no $ut/hcrl.py or .anchor"; exit 2; }
+  for item in ${SBS:-anchor:spring hcrl:spring hcrl:spring:fused crl:spring anchor:mjx hcrl:mjx:fused crl:mjx hcrl:spring:fused:s5}; do
+    IFS=: read -r algo backend mods <<< "$item"; name=sbs_${item//:/_}
+    if [ "$algo" = anchor ]; then
+      echo "RUN $name $(date +%T)"
+      ( [ "$backend" = mjx ] && export BACKEND=mjx; [ -d /tmp/site/jaxgcrl ] && export SKIP_INSTALL=1; OUT=$OUT/sbs/$name NUM_EVALS=5 timeout ${LIMIT:-560} \
+        bash .anchor/run_anchor.sh 1000000 ant 2>&1 | grep -E "^\[anchor\]|Error" | tail -8 )
+      rm -rf "$OUT/sbs/$name/jaxgcrl_anchor/runs"
+      python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('SBS', sys.argv[2], {k: v for k, v in d.items() if 'sps' in k or 'compile' in k})" "$OUT/sbs/$name/jaxgcrl_anchor/summary.json" "$name" 2>/dev/null
+    else
+      flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
+      for m in ${mods//:/ }; do case $m in
+        fused) flags+=(--fused-encoders) ;; pallas) flags+=(--pallas-mlp) ;; s*) flags+=(--num-seeds "${m#s}") ;;
+        bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="--xla_gpu_autotune_level=0" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
+      esac; done
+      HCRL=$ut/hcrl.py run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS
+      mv "$OUT/$name"* "$OUT/sbs/" 2>/dev/null
+      python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('SBS', sys.argv[2], {k: d.get(k) for k in ('steady_sps', 'end_to_end_sps', 'compile_s', 'prefill_s', 'train_s', 'wall_s')})" "$OUT/sbs/${name}_summary.json" "$name" 2>/dev/null
+    fi
+    tar cf "$OUT/sbs.tar" -C "$OUT" sbs
+  done
+  rm -rf "$OUT/sbs" ;;
 reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
   --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${GROUP_SIZE:+--group-size "$GROUP_SIZE"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
