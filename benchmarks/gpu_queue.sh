@@ -82,6 +82,10 @@ chunked() {  # chunked NAME SECONDS ARGS...: a run in chunks of SECONDS (0: one 
   [ -n "$dir" ] && cp "$dir/summary.json" "$OUT/${name}_summary.json" 2>/dev/null
   rm -rf "$OUT/runs/$name"
 }
+speeds() {  # speeds NAME SUMMARY_JSON: one line of a run's speed and compile figures (ours or JaxGCRL's)
+  python3 -c "import json, sys; d = json.load(open(sys.argv[2])); print('SBS', sys.argv[1], {k: v for k, v in d.items()
+    if k.endswith(('sps', '_s')) or 'sps_' in k or 'compile' in k})" "$1" "$2" 2>/dev/null
+}
 for stage in ${STAGE:-headline}; do
 case $stage in
 headline) run headline_hcrl_ant_3seeds --env ant --energy norm --num-seeds 3 ;;
@@ -118,18 +122,17 @@ side_by_side) ut=${UTREE:-.trees/issue21}; mkdir -p "$OUT/sbs"
       ( [ "$backend" = mjx ] && export BACKEND=mjx; [ -d /tmp/site/jaxgcrl ] && export SKIP_INSTALL=1; OUT=$OUT/sbs/$name NUM_EVALS=5 timeout ${LIMIT:-560} \
         bash .anchor/run_anchor.sh 1000000 ant 2>&1 | grep -E "^\[anchor\]|Error" | tail -8 )
       rm -rf "$OUT/sbs/$name/jaxgcrl_anchor/runs"
-      python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('SBS', sys.argv[2], {k: v for k, v in d.items() if 'sps' in k or 'compile' in k})" "$OUT/sbs/$name/jaxgcrl_anchor/summary.json" "$name" 2>/dev/null
+      speeds "$name" "$OUT/sbs/$name/jaxgcrl_anchor/summary.json"
     else
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
         fused) flags+=(--fused-encoders) ;; pallas) flags+=(--pallas-mlp) ;; s*) flags+=(--num-seeds "${m#s}") ;;
         bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="--xla_gpu_autotune_level=0" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done
-      HCRL=$ut/hcrl.py run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS
-      mv "$OUT/$name"* "$OUT/sbs/" 2>/dev/null
-      python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('SBS', sys.argv[2], {k: d.get(k) for k in ('steady_sps', 'end_to_end_sps', 'compile_s', 'prefill_s', 'train_s', 'wall_s')})" "$OUT/sbs/${name}_summary.json" "$name" 2>/dev/null
+      HCRL=$ut/hcrl.py OUT=$OUT/sbs run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS
+      speeds "$name" "$OUT/sbs/${name}_summary.json"
     fi
-    tar cf "$OUT/sbs.tar" -C "$OUT" sbs
+    rm -rf "$OUT/sbs/runs"; tar cf "$OUT/sbs.tar" -C "$OUT" sbs
   done
   rm -rf "$OUT/sbs" ;;
 short_arm) python3 benchmarks/reproduce.py --table short --results /tmp/short run --budget "${BUDGET:-400}" \
