@@ -1853,14 +1853,23 @@ def exit_code(summary: Dict[str, Any]) -> int:
 # =========================================================================================
 # RUN: seeding, the jitted functions, the loop over evaluations (files and signals: the section above)
 # =========================================================================================
+# XLA's CPU fusion emitters (its CPU default) made one loop fusion of 82 MB of LLVM IR from MJX's
+# kinematics in an arm's reset under --num-seeds 2: its prefill had not compiled after an hour on
+# 2 cores, and compiles in 28 s with the older emitters, which also halve the other CPU compiles
+# (BENCHMARKS.md §16). Only float rounding changes; a GPU compile never reads these options.
+CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
 def jitted(train: Train, args: Args, plan: Dict[str, int], report=None):
     """init, prefill, one epoch and evaluate, each jitted over the seeds (vmap) inside one
     program per device (shard_map); the state is donated from call to call. report: the
     epoch's progress callback (train_epoch), or None."""
     whole = jax.sharding.PartitionSpec()
+    options = CPU_COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
 
     def parallel(f, in_specs, out_specs, **jit_kw):
-        return jax.jit(over_devices(over_seeds(f, args.num_seeds), args.num_devices, in_specs, out_specs), **jit_kw)
+        return jax.jit(over_devices(over_seeds(f, args.num_seeds), args.num_devices, in_specs, out_specs),
+                       compiler_options=options, **jit_kw)
 
     return (parallel(train.init, (whole,), train.specs),
             parallel(lambda ts: train.prefill(ts, plan["prefill_unrolls"]), (train.specs,), train.specs,

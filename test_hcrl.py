@@ -26,6 +26,11 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
 # for XLA's default level again per compile (ENV_PROBE_OPTIONS).
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
+# The older CPU fusion emitters for every program of the suite, as hcrl.jitted asks for its own
+# programs on a CPU (hcrl.CPU_COMPILER_OPTIONS): so a test that compares a run with a direct call
+# compares programs built alike, and the suite's compiles take less time (BENCHMARKS.md §16).
+if "xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += " --xla_cpu_use_fusion_emitters=false"
 
 import flax  # noqa: E402
 import jax  # noqa: E402
@@ -1022,6 +1027,20 @@ def test_end_to_end_outputs(tmp_path, extra):
     assert on_disk["headline"] == "sampled_success_rate"
     assert on_disk["config"]["backend"] == "analytic" and on_disk["config"]["energy"] in ENERGIES + ["auto"]
     assert on_disk["compile_s"] > 0 and on_disk["steady_sps"] > 0 and on_disk["versions"]["jax"] == jax.__version__
+
+
+@pytest.mark.parametrize("backend", ["cpu", "gpu"])
+def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend):
+    """init, prefill, the epoch and evaluate each get CPU_COMPILER_OPTIONS (the older fusion
+    emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
+    is the CPU, and no options elsewhere. Traced only: jax.jit is replaced by a recorder."""
+    args, train, _, _ = nets_and_batch(("--num-seeds", "2"))
+    seen = []
+    monkeypatch.setattr(hcrl.jax, "default_backend", lambda: backend)
+    monkeypatch.setattr(hcrl.jax, "jit", lambda f, **kw: seen.append(kw.get("compiler_options", "absent")) or f)
+    assert len(hcrl.jitted(train, args, hcrl.run_plan(args))) == len(seen) == 4
+    want = hcrl.CPU_COMPILER_OPTIONS if backend == "cpu" else None
+    assert seen == [want] * 4 and hcrl.CPU_COMPILER_OPTIONS == {"xla_cpu_use_fusion_emitters": False}
 
 
 def test_two_seeds_in_one_process(tmp_path):
