@@ -1855,8 +1855,8 @@ def exit_code(summary: Dict[str, Any]) -> int:
 # =========================================================================================
 # XLA's CPU fusion emitters (its CPU default) made one loop fusion of 82 MB of LLVM IR from MJX's
 # kinematics in an arm's reset under --num-seeds 2: its prefill had not compiled after an hour on
-# 2 cores, and compiles in 28 s with the older emitters, which also halve the other CPU compiles
-# (BENCHMARKS.md §16). Only float rounding changes; a GPU compile never reads these options.
+# 2 cores, and compiles in 28 s with the older emitters, under which one arm seed also trains
+# 70x faster (BENCHMARKS.md §16). Only float rounding changes; a GPU compile never reads them.
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 

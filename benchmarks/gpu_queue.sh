@@ -45,9 +45,6 @@
 #                   below): anchor:BACKEND, or ALGO:BACKEND[:fused][:pallas][:bf16][:noat][:sN] (N seeds;
 #                   noat: XLA's GEMM autotuning off, for compile time);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
-#   STAGE=short_arm #16's "the harness can run the arms" on a GPU: the short table's arm_push_easy__hcrl
-#                   (tiny sizes, 2,000 env steps; its MJX compile did not finish within an hour on the 2-core
-#                   CPU) through `reproduce.py --table short run`: its group's tar.gz in $OUT, for `ingest`
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
 OUT=${OUT:-out}; mkdir -p "$OUT/runs"
@@ -135,8 +132,6 @@ side_by_side) ut=${UTREE:-.trees/issue21}; mkdir -p "$OUT/sbs"
     rm -rf "$OUT/sbs/runs"; tar cf "$OUT/sbs.tar" -C "$OUT" sbs
   done
   rm -rf "$OUT/sbs" ;;
-short_arm) python3 benchmarks/reproduce.py --table short --results /tmp/short run --budget "${BUDGET:-400}" \
-  --rows arm_push_easy__hcrl --work /tmp/short_work --out "$OUT" ;;
 reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
   --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${GROUP_SIZE:+--group-size "$GROUP_SIZE"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
