@@ -2,7 +2,7 @@
 per task (each in its own process, as a user runs it), with the task's own defaults for energy
 and episode length except where the tiny size needs a shorter one. Writes a JSON table.
 
-    python benchmarks/every_task.py --jobs 2 --out every_task.json   # CPU, tiny sizes: 2-3 min a task, ~14 an arm task
+    python benchmarks/every_task.py --jobs 2 --out every_task.json   # CPU, tiny sizes: 2-3 min a task (an arm ~14 before BENCHMARKS §16)
     python benchmarks/every_task.py --tasks ant,arm_push_easy --num-envs 256 --total-env-steps 200000
 """
 import argparse

@@ -28,7 +28,7 @@
 #                   (default: all): update_speed.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
-#                   §14d): env_profile_gpu.jsonl
+#                   §14d): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
 #   STAGE=reproduce the next seed groups of the paper's rows that are not done (benchmarks/reproduce.py
 #                   run): each group is one `hcrl.py ROW_FLAGS --seed S --num-seeds K` sized to fit one
 #                   call (ant__hcrl: seeds 1-3, then 4-5; `reproduce.py list` shows every row's groups),
@@ -107,7 +107,7 @@ update_speed) u=${UTREE:-.trees/issue21}/benchmarks/update_speed.py
   [ -f "$u" ] || { echo "update_speed: no $u (see STAGE=update_speed above)"; exit 2; }
   timeout ${LIMIT:-560} python3 "$u" --seeds ${USEEDS:-1 5} ${UVARIANTS:+--variants $UVARIANTS} --trace --out "$OUT/update_speed.json" 2>&1 | grep -v "^$" ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
-    --repeats 3 --budget 540 --out "$OUT/env_profile_gpu.jsonl" --variants \
+    --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
     "default,cmdbuf,cmdbuf_min1,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6" \
     2>&1 | grep -v "^$" ;;
 side_by_side) ut=${UTREE:-.trees/issue21}; mkdir -p "$OUT/sbs"
