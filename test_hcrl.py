@@ -1294,19 +1294,17 @@ def assert_same_run(a, b, rtol=0.0):
     log-alpha, targets, the replay with its ring position and episode ids, env states, key) and
     every CSV value but the timings, each (env step, seed) row once. rtol > 0: the same up to float
     rounding, for two runs of programs that XLA may fuse differently; integers still exactly."""
+    close = functools.partial(np.testing.assert_allclose, rtol=rtol, atol=rtol * 1e-2)  # rtol 0: equal
     leaves = [hcrl.read_checkpoint(hcrl.newest_checkpoint(s["run_dir"])).leaves for s, _ in (a, b)]
     assert len(leaves[0]) == len(leaves[1])
     for x, y in zip(*leaves):
-        close = rtol and np.issubdtype(np.asarray(x).dtype, np.floating)
-        np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * 1e-2) if close else np.testing.assert_array_equal(x, y)
+        (close if np.issubdtype(np.asarray(x).dtype, np.floating) else np.testing.assert_array_equal)(x, y)
     untimed = [[{k: v for k, v in r.items() if k not in ("sps", "elapsed_s")} for r in rows] for _, rows in (a, b)]
     assert [list(r) for r in untimed[0]] == [list(r) for r in untimed[1]]
-    values = [np.array([[float(v) for v in r.values()] for r in rows]) for rows in untimed]
-    np.testing.assert_allclose(values[0], values[1], rtol=rtol, atol=rtol * 1e-2)
+    close(*(np.array([[float(v) for v in r.values()] for r in rows]) for rows in untimed))
     assert len(untimed[0]) == len({(r["env_steps"], r["seed"]) for r in untimed[0]})
     assert [sorted(e) for e in a[0]["evals"]] == [sorted(e) for e in b[0]["evals"]]
-    evals = [np.concatenate([np.ravel(np.asarray(e[k], float)) for e in s["evals"] for k in sorted(e)]) for s, _ in (a, b)]
-    np.testing.assert_allclose(evals[0], evals[1], rtol=rtol, atol=rtol * 1e-2)
+    close(*(np.concatenate([np.ravel(np.asarray(e[k], float)) for e in s["evals"] for k in sorted(e)]) for s, _ in (a, b)))
 
 
 def folder_bytes(folder):

@@ -16,9 +16,10 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = ["--num-envs", "4", "--num-eval-envs", "4", "--episode-length", "20", "--batch-size", "19",
-        "--unroll-length", "5", "--min-replay-size", "20", "--max-replay-size", "60", "--hidden-dim", "16",
-        "--total-env-steps", "2000", "--num-evals", "2", "--seed", "1"]  # reproduce.py's short sizes
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+from reproduce import SHORT  # noqa: E402: the short table's sizes
+
+TINY = [*SHORT, "--seed", "1"]
 CONFIGS = {
     "point_mass_1seed": ["--env", "point_mass", *TINY],
     "ant_2seeds": ["--env", "ant", *TINY, "--num-seeds", "2"],
