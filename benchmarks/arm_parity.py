@@ -19,6 +19,10 @@ goal in mocap bodies); arm_grasp's obs goal is compared with JaxGCRL's updated i
 obs shows the goal of the step before, ENVS.md §3.14). Our obs deliberately differs in one
 entry on push/binpick (obs[17], the "gripper force", see README.md's "Differences from
 JaxGCRL"), which is reported separately and left out of the obs column.
+
+Run it without `--xla_cpu_use_fusion_emitters=false` in XLA_FLAGS (the setting hcrl.py compiles
+its own CPU programs with): under it the two envs' programs round apart by about 1e-7 after 10
+steps, which binpick's contacts grow to order 1 (BENCHMARKS.md §12).
 """
 import argparse
 import os
