@@ -960,12 +960,16 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
     def prefill(ts: TrainState, num_unrolls: int) -> TrainState:
         return jax.lax.scan(lambda ts, _: (collect(ts)[0], None), ts, None, num_unrolls)[0]
 
+    no_goal = no_goal_fraction(args, env)
+
     def training_step(ts: TrainState, _):
         ts, _ = collect(ts)
         key, k_batch, k_update = jax.random.split(ts.key, 3)
         b = algo.sample(ts.buffer, k_batch, updates_per_step * args.batch_size)
         b = jax.tree.map(lambda x: dev.rows(x.reshape((updates_per_step, args.batch_size) + x.shape[1:]), 1), b)
         (params, opt), metrics = update_loop((ts.params, ts.opt), (b, jax.random.split(k_update, updates_per_step)))
+        if no_goal is not None:
+            metrics = {**metrics, "hindsight_no_goal": no_goal(b)}
         return ts._replace(params=params, opt=opt, key=key), dev.mean(metrics)
 
     def train_epoch(ts: TrainState, num_steps: int, report=None):
@@ -987,6 +991,27 @@ def make_train(args: Args, env: envs_lib.GoalEnv) -> Train:
 
     return Train(make_init(args, env, algo, dev), prefill, algo.update, update_loop, train_epoch,
                  make_evaluate(args, env, algo, dev), algo.nets, updates_per_step, state_specs(algo))
+
+
+def no_goal_fraction(args: Args, env):
+    """For a region task (Sec. 1's argument), a function of a training step's batch: the fraction
+    of its hindsight goals that name no region (the zero goal). A minibatch whose positives all
+    hold the zero goal gives CRL's critic identical columns, so no signal, while HCRL's stage 1
+    still contrasts future states. None for a point-goal task, for --goal-sampling fixed (stage
+    2's positives are the commanded goals) and for SAC and TD3 without HER (no hindsight goals);
+    under HER only the relabelled rows count. With --num-devices, the mean of each device's rows."""
+    if not isinstance(env, envs_lib.RegionGoals) or args.algo in ("sac", "td3") or args.goal_sampling == "fixed":
+        return None
+
+    def fraction(b):
+        if isinstance(b, TDBatch):
+            g, counted = b.obs[..., env.state_dim:], b.relabelled
+        else:
+            g, counted = b.g, jnp.ones(b.g.shape[:-1], bool)
+        none = (env.region_of(g) < 0) & counted
+        return jnp.sum(none) / jnp.maximum(jnp.sum(counted), 1)
+
+    return fraction
 
 
 def make_init(args: Args, env, algo: Algorithm, dev: Devices):

@@ -1849,6 +1849,35 @@ def test_her_relabels_through_the_goal_map_and_rewards_by_the_tasks_rule(name):
     assert np.all(k_g[~rel] >= 0)
 
 
+def test_no_goal_fraction_counts_the_hindsight_goals_that_name_no_region():
+    """The training metric hindsight_no_goal of a region task is the fraction of a batch's
+    hindsight goals whose future state's torso lies in no region (by the docstring geometry):
+    over every row of HCRL's and CRL's batches, over the relabelled rows only under HER. A
+    point-goal task, --goal-sampling fixed and SAC/TD3 without HER have none to count."""
+    name = "ant_u_maze_room"
+    env = built(name)
+    buf, _, _ = region_buffer(env)
+    def frac(*flags):
+        base = TINY_TD if set(flags) & set(hcrl.BASELINES) else TINY
+        return hcrl.no_goal_fraction(hcrl.validate(parse([*base, "--env", name, *flags]), env), env)
+    b = jax.tree.map(np.asarray, jax.jit(hcrl.sample_batch, static_argnums=(2, 3, 4, 5))(
+        buf, jax.random.PRNGKey(1), 2048, 0.9, env.state_dim, env.achieved_goal))
+    k = np.array([reference_region(name, x, y) for x, y in b.s_future[:, list(env.goal_indices)]])
+    assert 0 < (k == -1).sum() < len(k) and (k == 0).sum() > 0  # none, region 0 and others all occur
+    for algo in ("hcrl", "crl"):
+        assert float(frac("--algo", algo)(b)) == pytest.approx((k == -1).mean(), abs=1e-6)
+    td = jax.tree.map(np.asarray, jax.jit(hcrl.sample_td_batch, static_argnums=(2, 3, 4, 5, 6, 7))(
+        buf, jax.random.PRNGKey(2), 4000, 0.9, env.state_dim, env.achieved_goal, env.success, 0.5))
+    rel = td.relabelled
+    k_td = np.asarray(env.region_of(td.obs[:, env.state_dim:]))  # a relabelled g names its region (test above)
+    assert 0 < rel.sum() < len(rel) and 0 < (k_td[rel] == -1).sum()
+    for algo in ("sac_her", "td3_her"):
+        assert float(frac("--algo", algo)(td)) == pytest.approx((k_td[rel] == -1).mean(), abs=1e-6)
+    assert frac("--goal-sampling", "fixed") is None and frac("--algo", "sac") is None and frac("--algo", "td3") is None
+    point = built("point_mass")
+    assert hcrl.no_goal_fraction(hcrl.validate(parse([*TINY, "--env", "point_mass"]), point), point) is None
+
+
 @pytest.mark.parametrize("algo_args", [["--algo", "hcrl"], ["--goal-sampling", "fixed"], ["--algo", "crl"],
                                        ["--algo", "sac_her"]], ids=lambda v: " ".join(v))
 def test_every_algo_fits_a_goal_space_that_is_not_the_state_slice(algo_args):
@@ -1889,3 +1918,5 @@ def test_region_tasks_train_end_to_end(tmp_path, task, extra):
     for key in ("sampled_success_rate", "deterministic_success_rate", "sampled_final_dist", "deterministic_final_dist"):
         assert np.isfinite(float(rows[-1][key])), key
     assert 0.0 <= float(rows[-1]["sampled_success_rate"]) <= 1.0
+    if "--goal-sampling" not in extra:  # TINY's 20-step episodes end 8 m or more from any region:
+        assert float(rows[-1]["hindsight_no_goal"]) == 1.0  # every hindsight goal is the zero goal
