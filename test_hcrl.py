@@ -1869,10 +1869,10 @@ def test_no_goal_fraction_counts_the_hindsight_goals_that_name_no_region():
     td = jax.tree.map(np.asarray, jax.jit(hcrl.sample_td_batch, static_argnums=(2, 3, 4, 5, 6, 7))(
         buf, jax.random.PRNGKey(2), 4000, 0.9, env.state_dim, env.achieved_goal, env.success, 0.5))
     rel = td.relabelled
-    k_td = np.asarray(env.region_of(td.obs[:, env.state_dim:]))  # a relabelled g names its region (test above)
-    assert 0 < rel.sum() < len(rel) and 0 < (k_td[rel] == -1).sum()
+    zero = np.all(td.obs[:, env.state_dim:] == 0.0, axis=-1)  # the zero goal: no region (tests above)
+    assert 0 < rel.sum() < len(rel) and 0 < zero[rel].sum() < rel.sum()
     for algo in ("sac_her", "td3_her"):
-        assert float(frac("--algo", algo)(td)) == pytest.approx((k_td[rel] == -1).mean(), abs=1e-6)
+        assert float(frac("--algo", algo)(td)) == pytest.approx(zero[rel].mean(), abs=1e-6)
     assert frac("--goal-sampling", "fixed") is None and frac("--algo", "sac") is None and frac("--algo", "td3") is None
     point = built("point_mass")
     assert hcrl.no_goal_fraction(hcrl.validate(parse([*TINY, "--env", "point_mass"]), point), point) is None
@@ -1918,5 +1918,5 @@ def test_region_tasks_train_end_to_end(tmp_path, task, extra):
     for key in ("sampled_success_rate", "deterministic_success_rate", "sampled_final_dist", "deterministic_final_dist"):
         assert np.isfinite(float(rows[-1][key])), key
     assert 0.0 <= float(rows[-1]["sampled_success_rate"]) <= 1.0
-    if "--goal-sampling" not in extra:  # TINY's 20-step episodes end 8 m or more from any region:
-        assert float(rows[-1]["hindsight_no_goal"]) == 1.0  # every hindsight goal is the zero goal
+    if "--goal-sampling" not in extra:  # TINY's 10-step episodes end metres from any region (the
+        assert float(rows[-1]["hindsight_no_goal"]) == 1.0  # start is in none): every hindsight goal is zero
