@@ -998,16 +998,20 @@ def no_goal_fraction(args: Args, env):
     of its hindsight goals that name no region (the zero goal). A minibatch whose positives all
     hold the zero goal gives CRL's critic identical columns, so no signal, while HCRL's stage 1
     still contrasts future states. None for a point-goal task, for --goal-sampling fixed (stage
-    2's positives are the commanded goals) and for SAC and TD3 without HER (no hindsight goals);
-    under HER only the relabelled rows count. With --num-devices, the mean of each device's rows."""
-    if not isinstance(env, envs_lib.RegionGoals) or args.algo in ("sac", "td3") or args.goal_sampling == "fixed":
+    2's positives are the commanded goals) and for SAC and TD3 without HER or at --her-ratio 0
+    (no hindsight goals); under HER only the relabelled rows count (TDBatch: g sits in obs). With
+    --num-devices, the mean of each device's rows."""
+    if not isinstance(env, envs_lib.RegionGoals) or args.goal_sampling == "fixed":
         return None
+    if args.algo in BASELINES:
+        if not args.her_ratio:
+            return None
+        goals = lambda b: (b.obs[..., env.state_dim:], b.relabelled)  # noqa: E731
+    else:
+        goals = lambda b: (b.g, jnp.ones(b.g.shape[:-1], bool))  # noqa: E731
 
     def fraction(b):
-        if isinstance(b, TDBatch):
-            g, counted = b.obs[..., env.state_dim:], b.relabelled
-        else:
-            g, counted = b.g, jnp.ones(b.g.shape[:-1], bool)
+        g, counted = goals(b)
         none = (env.region_of(g) < 0) & counted
         return jnp.sum(none) / jnp.maximum(jnp.sum(counted), 1)
 

@@ -59,6 +59,11 @@ TINY = ["--env", "point_mass", "--num-envs", "4", "--episode-length", "10", "--b
         "--progress-every", "0"]  # the progress callback keeps an epoch out of the compile cache
 TINY_TD = [a for i, a in enumerate(TINY)  # the baselines refuse the contrastive dims
            if not {a, TINY[i - 1]} & {"--intermediate-dim", "--repr-dim"}]
+
+
+def tiny_for(argv) -> list:
+    """TINY, or TINY_TD where argv names a baseline (they refuse HCRL's dims)."""
+    return TINY_TD if any(a in hcrl.BASELINES for a in argv) else TINY
 fast = settings(max_examples=25, deadline=None)
 
 
@@ -984,8 +989,7 @@ def test_auto_reset_draws_new_goals():
 # Tiny end-to-end runs through the CLI
 # ---------------------------------------------------------------------------------------
 def run_cli(tmp_path, *extra):
-    base = TINY_TD if any(a in hcrl.BASELINES for a in extra) else TINY  # baselines refuse HCRL dims
-    summary = hcrl.main(parse([*base, "--logdir", str(tmp_path), *extra]))
+    summary = hcrl.main(parse([*tiny_for(extra), "--logdir", str(tmp_path), *extra]))
     rows = list(csv.DictReader(open(os.path.join(summary["run_dir"], "progress.csv"))))
     on_disk = json.load(open(os.path.join(summary["run_dir"], "summary.json")))
     return summary, rows, on_disk
@@ -1283,7 +1287,7 @@ def resumable_run(logdir, *argv):
     """hcrl.main through parse_args, as the CLI runs it (a resume's left-out flags are the
     run's): the summary and the CSV rows."""
     if "--resume" not in argv:
-        argv = (*(TINY_TD if any(a in hcrl.BASELINES for a in argv) else TINY), "--logdir", str(logdir), *argv)
+        argv = (*tiny_for(argv), "--logdir", str(logdir), *argv)
     summary = hcrl.main(hcrl.parse_args(list(argv)))
     path = os.path.join(summary["run_dir"], "progress.csv")
     return summary, list(csv.DictReader(open(path))) if os.path.exists(path) else []
@@ -1858,8 +1862,7 @@ def test_no_goal_fraction_counts_the_hindsight_goals_that_name_no_region():
     env = built(name)
     buf, _, _ = region_buffer(env)
     def frac(*flags):
-        base = TINY_TD if set(flags) & set(hcrl.BASELINES) else TINY
-        return hcrl.no_goal_fraction(hcrl.validate(parse([*base, "--env", name, *flags]), env), env)
+        return hcrl.no_goal_fraction(hcrl.validate(parse([*tiny_for(flags), "--env", name, *flags]), env), env)
     b = jax.tree.map(np.asarray, jax.jit(hcrl.sample_batch, static_argnums=(2, 3, 4, 5))(
         buf, jax.random.PRNGKey(1), 2048, 0.9, env.state_dim, env.achieved_goal))
     k = np.array([reference_region(name, x, y) for x, y in b.s_future[:, list(env.goal_indices)]])
@@ -1874,6 +1877,7 @@ def test_no_goal_fraction_counts_the_hindsight_goals_that_name_no_region():
     for algo in ("sac_her", "td3_her"):
         assert float(frac("--algo", algo)(td)) == pytest.approx(zero[rel].mean(), abs=1e-6)
     assert frac("--goal-sampling", "fixed") is None and frac("--algo", "sac") is None and frac("--algo", "td3") is None
+    assert frac("--algo", "sac_her", "--her-ratio", "0") is None  # HER that relabels nothing
     point = built("point_mass")
     assert hcrl.no_goal_fraction(hcrl.validate(parse([*TINY, "--env", "point_mass"]), point), point) is None
 
@@ -1885,8 +1889,7 @@ def test_every_algo_fits_a_goal_space_that_is_not_the_state_slice(algo_args):
     epoch and evaluation trace with consistent shapes (jax.eval_shape: traced, not compiled):
     the networks take goal_dim-sized goals, and the sampled goals have that size."""
     env = built("ant_region")
-    base = TINY_TD if algo_args[-1] in hcrl.BASELINES else TINY
-    args = hcrl.validate(parse([*base, "--env", "ant_region", *algo_args]), env)
+    args = hcrl.validate(parse([*tiny_for(algo_args), "--env", "ant_region", *algo_args]), env)
     train = hcrl.make_train(args, env)
     ts = jax.eval_shape(train.init, jax.random.PRNGKey(0))
     first_kernel = lambda p: p["params"]["Dense_0"]["kernel"].shape[0]  # noqa: E731: a network's input size
