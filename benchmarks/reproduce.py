@@ -166,6 +166,9 @@ class Figure:
     claim: str  # the paper's claim in one line
     tasks: Tuple[str, ...]  # one panel each
     lines: Tuple[Tuple[str, str], ...]  # (variant, label): one line each, the reference first
+    # training metrics of progress.csv tabulated below the success table, (column, what it is):
+    # the mechanism behind a claim, where it can be measured
+    metrics: Tuple[Tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -270,7 +273,9 @@ def paper_table() -> Table:
                "no diversity (along a trajectory nearly every state achieves the same goal, or none), while HCRL's "
                "stage 1 still learns from diverse future states, so HCRL does better; for goals that do not change "
                "along a trajectory the paper suggests --goal-sampling fixed.", REGIONS,
-               (("hcrl", "HCRL (future)"), ("crl", "CRL"), ("hcrl_fixed", "HCRL (fixed)"))),
+               (("hcrl", "HCRL (future)"), ("crl", "CRL"), ("hcrl_fixed", "HCRL (fixed)")),
+               metrics=(("hindsight_no_goal", "the fraction of a training step's hindsight goals that name no "
+                         "region (CRL's positives; HCRL's stage-2 goals)"),)),
     )
     earlier = tuple(
         Earlier("fig4", "ant", f"{label}, 3 seeds, not the 5 of this row (BENCHMARKS.md §9)",
@@ -288,7 +293,8 @@ def tiny_table() -> Table:
             Row("point_mass", "crl", tiny + VARIANTS["crl"], seeds=2),
             Row("point_mass", "hcrl_tsne", tiny + VARIANTS["hcrl_tsne"], seeds=1, keep_models_at=(1, 2, 3)))
     figures = (Figure("fig4", "Figure 4 (tiny): HCRL against CRL on point_mass", "HCRL beats CRL.",
-                      ("point_mass",), (("hcrl", "HCRL"), ("crl", "CRL"))),
+                      ("point_mass",), (("hcrl", "HCRL"), ("crl", "CRL")),
+                      metrics=(("stage1_loss", "stage 1's loss (HCRL's alone)"),)),
                Figure("fig6", "Figure 6 (tiny): t-SNE of psi1(s, a)", "A picture.", ("point_mass",),
                       (("hcrl_tsne", "HCRL, 1 seed"),)))
     earlier = paper_table().earlier[:1]  # real files, so the selftest draws an earlier block too
@@ -1215,6 +1221,8 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
             what = "one run of all its seeds, before seed groups" if f.single else f"{f.name}, superseded"
             out.append(table_row(f"{label} ({what})", task, None, f.progress(), [f.summary],
                                  single_state(f.summary, f.state), table.targets, None)[0])
+    for metric, what in fig.metrics:
+        out += ["", metric_block(table, fig, results, metric, what)]
     earlier = [e for e in table.earlier if e.figure == fig.name]
     if earlier:
         out += ["", "Before this harness (shown for comparison, not counted as the rows' results):", ""]
@@ -1225,6 +1233,28 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
             path = REPO / e.progress
             out.append(table_row(e.label, e.task, None, progress_rows(path) if path.exists() else [],
                                  [summary] if summary else [], state, table.targets, None)[0])
+    return "\n".join(out)
+
+
+def metric_block(table: Table, fig: Figure, results: Path, metric: str, what: str) -> str:
+    """A training metric of a figure's rows at the table's marks, mean ± std over seeds (the logged
+    training steps of the epoch before each evaluation); "not logged" where a row's runs have no such column."""
+    ts = [fmt_m(t).replace(".00", "") for t in table.targets]
+    out = [f"`{metric}`: {what}.", "", "| task | line | " + " | ".join(ts) + " |",
+           "|---|---|" + "|".join(["---:"] * len(ts)) + "|"]
+    for task in fig.tasks:
+        for variant, label in fig.lines:
+            res = RowResults(table.row(task, variant), results)
+            data, summaries = res.progress(), res.summaries()
+            if not summaries:
+                cells = ["not run yet"] + ["–"] * (len(ts) - 1)
+            elif not data or metric not in data[0]:
+                cells = ["not logged"] + ["–"] * (len(ts) - 1)
+            else:
+                steps, mean, std, _ = curve(data, metric)
+                epoch = summaries[0]["plan"]["env_steps_per_epoch"]
+                cells = [cell(steps, mean, std, t, epoch)[0] for t in table.targets]
+            out.append(f"| {task} | {label} | {' | '.join(cells)} |")
     return "\n".join(out)
 
 
@@ -1467,8 +1497,18 @@ def cmd_selftest(a, _table: Table) -> int:
     assert (results / "fig4.png").read_bytes()[:4] == b"\x89PNG"
     me("table")
     text = doc.read_text()
-    assert text.count("| point_mass |") == 3 and "±" in text and "3 seeds, not the 5" in text, text
+    # three success lines (fig4: HCRL, CRL; fig6) and fig4's metric table, one line per row
+    assert text.count("| point_mass |") == 3 + 2 and "±" in text and "3 seeds, not the 5" in text, text
     assert "| point_mass | HCRL | 3 | done |" in text, text  # the two groups' seeds in one line
+    # a figure's training metric: the row's seeds at each mark, and "not logged" where its runs have none
+    at = {(int(r["env_steps"]), int(r["seed"])): float(r["stage1_loss"]) for r in res.progress()}
+    want = []
+    for t in tiny.targets:
+        e = min(evals, key=lambda x: abs(x - t))
+        v = np.array([at[(e, k)] for k in (1, 2, 3)])
+        want.append(f"{v.mean():.2f} ± {v.std():.2f}" if abs(e - t) <= plan["env_steps_per_epoch"] else "–")
+    assert f"| point_mass | HCRL | {' | '.join(want)} |" in text, (want, text)
+    assert "| point_mass | CRL | not logged |" in text, text
     doc.write_text(text.replace("**Verdict.** not run yet.", "**Verdict.** hand-written.", 1))
     me("table")
     assert doc.read_text() == text.replace("**Verdict.** not run yet.", "**Verdict.** hand-written.", 1)
