@@ -1041,7 +1041,28 @@ def cmd_list(a, table: Table) -> int:
             print(f"    lost, kept for the record, not counted: {what}, {at}")
     states = ("done", "in progress", "not started", "failed")
     print(f"{len(table.rows)} rows: " + ", ".join(f"{counts[s]} {s}" for s in states))
+    print(left_to_train(table, results, a.group_size))
     return 0
+
+
+def left_to_train(table: Table, results: Path, override: Optional[int] = None) -> str:
+    """The seed groups still to train and their estimated hours on one H100, per figure and in all
+    (a row in several figures counts in each, and once in all), so that a plan of calls can be made."""
+    def pending(row: Row) -> List[Group]:
+        return pending_groups(row, Path(os.devnull), results, group_size(row, override))
+
+    def hours(rows) -> Tuple[int, float, int]:
+        groups = [g for r in rows for g in pending(r)]
+        unknown = sum(estimate_s(g.row, g.seeds) is None for g in groups)
+        return len(groups), sum(estimate_s(g.row, g.seeds) or 0.0 for g in groups) / 3600, unknown
+
+    def text(name: str, rows) -> str:
+        n, h, unknown = hours(rows)
+        return f"  {name + ':':<9} {n:>4} group(s), {h:5.1f} h" + (f", {unknown} without an estimate" if unknown else "")
+
+    figs = [text(f.name, {table.row(t, v) for t in f.tasks for v, _ in f.lines}) for f in table.figures]
+    return "\n".join(["left to train (estimated hours on one H100; a row of several figures counts in each):"]
+                     + figs + [text("all", table.rows)])
 
 
 # =========================================================================================
@@ -1426,7 +1447,9 @@ def cmd_selftest(a, _table: Table) -> int:
     hc, crl, tsne = "point_mass__hcrl", "point_mass__crl", "point_mass__hcrl_tsne"
     groups = [f"{hc}__seeds_1-2", f"{hc}__seeds_3-3", f"{crl}__seeds_1-2", f"{tsne}__seeds_1-1"]
 
-    assert "3 rows: 0 done, 0 in progress, 3 not started" in me("list")
+    out = me("list")
+    assert "3 rows: 0 done, 0 in progress, 3 not started" in out, out
+    assert re.search(r"fig4: +3 group\(s\).*\n.*fig6: +1 group\(s\).*\n.*all: +4 group\(s\)", out), out  # hcrl 1-2, 3-3; crl 1-2; tsne 1-1
     # the short table: a pusher and an arm row at tiny sizes, what run would start (the training
     # itself, minutes of compiling on a CPU, is the README's command)
     short = subprocess.run([sys.executable, __file__, "--table", "short", "--results", str(tmp / "short"), "run",
@@ -1469,6 +1492,7 @@ def cmd_selftest(a, _table: Table) -> int:
     me("ingest", str(tmp / "o2"))
     out = me("list")
     assert "3 rows: 3 done" in out and "seeds_1-2: done" in out and "seeds_3-3: done" in out, out
+    assert re.search(r"all: +0 group\(s\)", out), out
     assert "0 of 3 rows not done" in me("run", "--budget", "600", "--work", str(work), "--out", str(tmp / "o3"))
     assert not list((tmp / "o3").glob("*")), "a call with every row done must start nothing"
     assert "older" in me("ingest", str(tmp / "o1"))  # a paused copy does not replace the done run
