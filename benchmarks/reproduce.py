@@ -1258,8 +1258,9 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
 
 
 def metric_block(table: Table, fig: Figure, results: Path, metric: str, what: str) -> str:
-    """A training metric of a figure's rows at the table's marks, mean ± std over seeds (the logged
-    training steps of the epoch before each evaluation); "not logged" where a row's runs have no such column."""
+    """A training metric of a figure's rows at the table's marks, mean ± std over seeds (each seed's
+    value is its mean over the epoch before the evaluation); "not logged" where the row's runs have
+    no such column."""
     ts = [fmt_m(t).replace(".00", "") for t in table.targets]
     out = [f"`{metric}`: {what}.", "", "| task | line | " + " | ".join(ts) + " |",
            "|---|---|" + "|".join(["---:"] * len(ts)) + "|"]
