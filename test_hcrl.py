@@ -64,6 +64,8 @@ TINY_TD = [a for i, a in enumerate(TINY)  # the baselines refuse the contrastive
 def tiny_for(argv) -> list:
     """TINY, or TINY_TD where argv names a baseline (they refuse HCRL's dims)."""
     return TINY_TD if any(a in hcrl.BASELINES for a in argv) else TINY
+
+
 fast = settings(max_examples=25, deadline=None)
 
 
@@ -1861,6 +1863,7 @@ def test_no_goal_fraction_counts_the_hindsight_goals_that_name_no_region():
     name = "ant_u_maze_room"
     env = built(name)
     buf, _, _ = region_buffer(env)
+
     def frac(*flags):
         return hcrl.no_goal_fraction(hcrl.validate(parse([*tiny_for(flags), "--env", name, *flags]), env), env)
     b = jax.tree.map(np.asarray, jax.jit(hcrl.sample_batch, static_argnums=(2, 3, 4, 5))(
@@ -1921,5 +1924,7 @@ def test_region_tasks_train_end_to_end(tmp_path, task, extra):
     for key in ("sampled_success_rate", "deterministic_success_rate", "sampled_final_dist", "deterministic_final_dist"):
         assert np.isfinite(float(rows[-1][key])), key
     assert 0.0 <= float(rows[-1]["sampled_success_rate"]) <= 1.0
-    if "--goal-sampling" not in extra:  # TINY's 10-step episodes end metres from any region (the
-        assert float(rows[-1]["hindsight_no_goal"]) == 1.0  # start is in none): every hindsight goal is zero
+    # TINY's 10-step episodes end metres from any region (the start is in none), so every
+    # hindsight goal is the zero goal
+    if "--goal-sampling" not in extra:
+        assert float(rows[-1]["hindsight_no_goal"]) == 1.0

@@ -1048,17 +1048,12 @@ def cmd_list(a, table: Table) -> int:
 def left_to_train(table: Table, results: Path, override: Optional[int] = None) -> str:
     """The seed groups still to train and their estimated hours on one H100, per figure and in all
     (a row in several figures counts in each, and once in all), so that a plan of calls can be made."""
-    def pending(row: Row) -> List[Group]:
-        return pending_groups(row, Path(os.devnull), results, group_size(row, override))
-
-    def hours(rows) -> Tuple[int, float, int]:
-        groups = [g for r in rows for g in pending(r)]
-        unknown = sum(estimate_s(g.row, g.seeds) is None for g in groups)
-        return len(groups), sum(estimate_s(g.row, g.seeds) or 0.0 for g in groups) / 3600, unknown
-
     def text(name: str, rows) -> str:
-        n, h, unknown = hours(rows)
-        return f"  {name + ':':<9} {n:>4} group(s), {h:5.1f} h" + (f", {unknown} without an estimate" if unknown else "")
+        groups = [g for r in rows for g in pending_groups(r, Path(os.devnull), results, group_size(r, override))]
+        est = [estimate_s(g.row, g.seeds) for g in groups]
+        unknown = est.count(None)
+        return (f"  {name + ':':<9} {len(groups):>4} group(s), {sum(e or 0.0 for e in est) / 3600:5.1f} h"
+                + (f", {unknown} without an estimate" if unknown else ""))
 
     figs = [text(f.name, {table.row(t, v) for t in f.tasks for v, _ in f.lines}) for f in table.figures]
     return "\n".join(["left to train (estimated hours on one H100; a row of several figures counts in each):"]
@@ -1203,8 +1198,13 @@ def single_state(summary: dict, state: str) -> str:
     return state if state != "in progress" else f"{summary['status']} at {fmt_m(summary['env_steps'])}"
 
 
+def mark_labels(table: Table) -> List[str]:
+    """The table's env-step marks as column heads: 2M, 5M, 10M."""
+    return [fmt_m(t).replace(".00", "") for t in table.targets]
+
+
 def figure_block(table: Table, fig: Figure, results: Path) -> str:
-    ts = [fmt_m(t).replace(".00", "") for t in table.targets]
+    ts = mark_labels(table)
     head = (["task", "line", "seeds", "state"] + [f"sampled {t}" for t in ts] + [f"tanh(mean) {t}" for t in ts]
             + ["evals at (env steps)", "GPU s", "card"])
     out = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 4 + ["---:"] * (2 * len(ts) + 2) + ["---"]) + "|"]
@@ -1261,7 +1261,7 @@ def metric_block(table: Table, fig: Figure, results: Path, metric: str, what: st
     """A training metric of a figure's rows at the table's marks, mean ± std over seeds (each seed's
     value is its mean over the epoch before the evaluation); "not logged" where the row's runs have
     no such column."""
-    ts = [fmt_m(t).replace(".00", "") for t in table.targets]
+    ts = mark_labels(table)
     out = [f"`{metric}`: {what}.", "", "| task | line | " + " | ".join(ts) + " |",
            "|---|---|" + "|".join(["---:"] * len(ts)) + "|"]
     for task in fig.tasks:
