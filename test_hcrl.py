@@ -929,6 +929,50 @@ def test_env_profile_probe_steps_as_the_task(backend):
         np.testing.assert_allclose(np.asarray(obs), np.asarray(plain), rtol=0, atol=1e-6)
 
 
+def reproduce_module():
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "benchmarks"))
+    import reproduce
+    return reproduce
+
+
+@settings(max_examples=200, deadline=None)
+@given(est=st.floats(1.0, 20_000.0))
+def test_reproduce_calls_needed_is_the_fewest_that_hold_a_group(est):
+    """A group of estimate est takes n calls of GROUP_TARGET_S, each after the first paying a
+    restart: n calls hold it, n - 1 do not."""
+    R = reproduce_module()
+    n = R.calls_needed(est)
+    room = lambda k: k * R.GROUP_TARGET_S - (k - 1) * R.RESTART_S
+    assert est <= room(n) and (n == 1 or est > room(n - 1))
+
+
+def test_reproduce_groups_fit_their_calls():
+    """Every paper row's groups at --calls 1, 2, 3 take at most that many calls, one more seed would
+    not (unless the row has no more), more calls never make groups smaller, and `run` starts a group
+    only where this call and the calls after it hold it. ant__hcrl: 3+2 seeds in one call each,
+    all 5 over two calls."""
+    R = reproduce_module()
+    table = R.TABLES["paper"]()
+    for row in table.rows:
+        sizes = [R.group_size(row, None, c) for c in (1, 2, 3)]
+        assert sizes == sorted(sizes), (row.id, sizes)
+        for c, k in zip((1, 2, 3), sizes):
+            if R.estimate_s(row, 1) is None or R.calls_needed(R.estimate_s(row, 1)) > c:
+                continue  # one seed is more than c calls: one seed per group, --multi-call
+            assert R.calls_needed(R.estimate_s(row, k)) <= c, (row.id, c, k)
+            assert k == row.seeds or R.calls_needed(R.estimate_s(row, k + 1)) > c, (row.id, c, k)
+    ant = table.by_id("ant__hcrl")
+    assert R.split_seeds(range(1, 6), R.group_size(ant)) == [(1, 3), (4, 5)]
+    assert R.group_size(ant, None, 2) == 5 and R.group_size(ant, 2, 3) == 2  # --group-size wins
+    whole, work = R.Group(ant, 1, 5), R.Path(os.devnull)
+    est = R.estimate_s(ant, 5)
+    assert R.calls_needed(est) == 2 and R.group_cost_s(ant, 5) == est + R.RESTART_S
+    assert "more than 1" in R.fits(whole, work, 540.0, False, 1) and R.fits(whole, work, 540.0, True, 1) is None
+    later = R.GROUP_TARGET_S - R.RESTART_S  # what the second call gives the group
+    assert R.fits(whole, work, est + R.STARTUP_S - later + 1.0, False, 2) is None
+    assert "left in this call" in R.fits(whole, work, est + R.STARTUP_S - later - 1.0, False, 2)
+
+
 def test_render_ant_frames():
     """MuJoCo's headless renderer draws the task (skipped where this machine has no OpenGL)."""
     env = envs.make_env("ant")

@@ -37,8 +37,9 @@
 #                   ingest FETCHED_DIR` brings into the repo. ROWS picks rows (globs over row ids or
 #                   figures), GPUS how many groups at once (default 0: one per GPU), GROUP_SIZE the seeds
 #                   per group of every row (default: each row's estimate), REPRO_ARGS more flags of `run`
-#                   (--no-new-rows for the last call on a machine, --multi-call for the rows whose one
-#                   seed takes more than a call, --dry-run)
+#                   (--calls N when N - 1 calls will follow this one at once on the same warm machine:
+#                   groups sized for N calls, cheaper per seed; --no-new-rows for the last call on a
+#                   machine, --multi-call for the rows whose one seed takes more than a call, --dry-run)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default .trees/issue21), one run per item of SBS (default

@@ -29,9 +29,10 @@ seeds 1-3 and 4-5 of ant__hcrl are the seeds 1-5 of one 5-seed run (hcrl.py keys
 PRNGKey(s) and its seeds share no state; REPRODUCTION.md, "How the rows run"). The group size
 is each row's estimate of what fits GROUP_TARGET_S (520 s) of a call, from the runs measured so
 far (the SEED GROUPS section below gives the model and its basis; `list` shows each row's groups
-and their estimates), or `--group-size K` for every row. A row is done when all its seeds are
-in groups that are done; `list`, `table` and `plot` merge the seeds of its groups, and its GPU
-time is that of all their processes.
+and their estimates), or of `--calls N` consecutive calls on one warm machine (bigger groups,
+which pay a group's fixed ~300 s less often), or `--group-size K` for every row. A row is done
+when all its seeds are in groups that are done; `list`, `table` and `plot` merge the seeds of its
+groups, and its GPU time is that of all their processes.
 
 How a GPU call works. `run` trains the next seed groups that are not done, in table order (HCRL
 and CRL on the four ant tasks first), starting a group only where its estimate fits the time
@@ -56,8 +57,11 @@ case, so a group that paused is lost unless the next call follows at once: it th
 and the time of its earlier processes stays in its harness.json, marked lost. A row whose one
 seed is estimated at more than a call (cheetah, the pushers, the arms: 600-3500 s a seed) is not
 started unless `run --multi-call` is given: it then goes on over consecutive calls on one warm
-machine (the arms' 5 seeds need hours: more than a lent machine is held). For the last call on
-a machine, `--no-new-rows` only finishes what WORK holds.
+machine (the arms' 5 seeds need hours: more than a lent machine is held). `run --calls N` says
+that N - 1 calls will follow this one on the machine: it sizes groups for N calls and starts one
+only where the calls hold it; the next call passes `--calls N-1` (or again N, if the session can
+afford N more). For the last call on a machine, `--no-new-rows` only finishes what WORK holds.
+The processes of a machine share JAX's persistent compile cache in WORK/jax_cache.
 
 Results from before seed groups: a row's folder may hold one run of all its seeds
 (benchmarks/results/paper/ROW/summary.json, ...). Done, it counts as one group of all the seeds;
@@ -362,6 +366,9 @@ TABLES = {"paper": paper_table, "tiny": tiny_table, "short": short_table}
 # (BENCHMARKS.md §7b) such a group pauses at 540 s and goes on in the next call on the same warm
 # machine, which costs less than a third group for every HCRL row on ant (about 300 s a row)
 GROUP_TARGET_S = 520.0
+# a group that goes on in the next call starts Python and compiles its epoch again (35 s: the
+# compile of ant__hcrl's groups; the compile cache in WORK makes it less, and the estimate safe)
+RESTART_S = STARTUP_S + 35.0
 SPRING_X = 2.6  # brax spring / MJX env-only ceiling, ant at 256 envs (BENCHMARKS.md §7c)
 CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.md §1c)
     "ant": 363_745 * SPRING_X, "ant_ball": 263_565 * SPRING_X, "ant_u_maze": 94_876 * SPRING_X,
@@ -383,16 +390,34 @@ def estimate_s(row: Row, seeds: int) -> Optional[float]:
         return None
     per_seed = UPDATE_S[row.algo] + PHYSICS_S[row.task]
     stages = max(1, len(row.keep_models_at))  # each stage of a kept-model row compiles again
-    return (FIXED_S[row.algo] + (stages - 1) * (STARTUP_S + 35.0) + seeds * per_seed) * row.total / DEFAULT_TOTAL
+    return (FIXED_S[row.algo] + (stages - 1) * RESTART_S + seeds * per_seed) * row.total / DEFAULT_TOTAL
 
 
-def group_size(row: Row, override: Optional[int] = None) -> int:
+def calls_needed(est: float) -> int:
+    """Consecutive calls on one warm machine that a group of estimate `est` takes: each call gives
+    it GROUP_TARGET_S, and each call after the first spends RESTART_S of it starting again."""
+    return max(1, math.ceil((est - RESTART_S) / (GROUP_TARGET_S - RESTART_S)))
+
+
+def group_cost_s(row: Row, seeds: int) -> Optional[float]:
+    """A group's estimate with the restarts of the calls it takes."""
+    est = estimate_s(row, seeds)
+    return None if est is None else est + (calls_needed(est) - 1) * RESTART_S
+
+
+def group_size(row: Row, override: Optional[int] = None, calls: int = 1) -> int:
     """Seeds per group: --group-size, else the row's own, else the most whose estimate fits
-    GROUP_TARGET_S (at least one: a row whose one seed does not fit runs one seed per group,
-    each over several calls on one warm machine)."""
+    `calls` consecutive calls (at least one: a row whose one seed does not fit runs one seed per
+    group, each over several calls on one warm machine).
+
+    Bigger groups cost less per seed: about 300 s of a group does not grow with its seeds (compile,
+    prefill, and the training step's latency-bound update: FIXED_S). So `--calls 2` sizes groups
+    for two calls on one warm machine (ant__hcrl: 5 seeds in one group, 714 s with its restart,
+    instead of 3+2 at 957 s), at the risk of losing the first call's part should the machine go
+    before the second."""
     if override or row.group:
         return max(1, min(row.seeds, override or row.group))
-    fits = [k for k in range(1, row.seeds + 1) if (estimate_s(row, k) or 0.0) <= GROUP_TARGET_S]
+    fits = [k for k in range(1, row.seeds + 1) if calls_needed(estimate_s(row, k) or 0.0) <= calls]
     return max(fits, default=1)
 
 
@@ -416,10 +441,11 @@ def split_seeds(seeds: Sequence[int], size: int) -> List[Tuple[int, int]]:
     return out
 
 
-def plan_text(row: Row, override: Optional[int] = None) -> str:
-    """"3+2 (468+408 s)", "5 x 1 (706 s each)": the groups a row splits into, their estimates."""
-    sizes = [b - a + 1 for a, b in split_seeds(range(1, row.seeds + 1), group_size(row, override))]
-    est = [estimate_s(row, k) for k in sizes]
+def plan_text(row: Row, override: Optional[int] = None, calls: int = 1) -> str:
+    """"3+2 (468+408 s)", "5 x 1 (706 s each)": the groups a row splits into, their estimates
+    (restarts included where a group takes more than one call)."""
+    sizes = [b - a + 1 for a, b in split_seeds(range(1, row.seeds + 1), group_size(row, override, calls))]
+    est = [group_cost_s(row, k) for k in sizes]
     if len(sizes) > 2 and len(set(sizes)) == 1:
         return f"{len(sizes)} x {sizes[0]}" + ("" if est[0] is None else f" ({est[0]:.0f} s each)")
     head = "+".join(map(str, sizes))
@@ -647,9 +673,11 @@ def has_checkpoint(run: Path) -> bool:
 
 
 class Job:
-    def __init__(self, group: Group, slot: int, cmd: List[str], work_dir: Path, pin: bool):
+    def __init__(self, group: Group, slot: int, cmd: List[str], work_dir: Path, pin: bool, cache: Path):
         self.group, self.row, self.slot, self.cmd, self.work_dir = group, group.row, slot, cmd, work_dir
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # JAX's persistent compile cache, shared by the machine's processes: a group that goes on
+        # from its checkpoint, or the next group of a row at the same size, loads its programs
+        env = dict(os.environ, PYTHONUNBUFFERED="1", JAX_COMPILATION_CACHE_DIR=str(cache))
         if pin:
             env["CUDA_VISIBLE_DEVICES"] = str(slot)
         self.log = open(work_dir / "hcrl.log", "a")
@@ -720,7 +748,10 @@ def next_command(group: Group, work: Path, results: Path, left: float, chunk: Op
     run = find_run(work_dir)
     summary = read_json(run / "summary.json") if run else None
     models = models_in(work_dir / "models")
-    stop = ["--stop-after-seconds", f"{max(1.0, min(chunk or math.inf, left - STARTUP_S)):.0f}"]
+    # every process pauses in time, and prints no in-epoch progress lines: the harness shows only
+    # evaluations, and the progress callback would keep the epoch out of the compile cache (Job)
+    stop = ["--stop-after-seconds", f"{max(1.0, min(chunk or math.inf, left - STARTUP_S)):.0f}",
+            "--progress-every", "0"]
     base = [sys.executable, str(REPO / "hcrl.py")]
     if summary is not None:
         state = state_of(row, summary, len(models))
@@ -810,22 +841,26 @@ def visible_gpus() -> Optional[int]:
     return sum(line.startswith("GPU ") for line in out.splitlines()) or None
 
 
-def fits(group: Group, work: Path, left: float, multi_call: bool) -> Optional[str]:
-    """Why a group that WORK does not hold is not started with `left` seconds of the call to go
-    (None: it is): its estimate is more than a call, or more than the time left."""
+def fits(group: Group, work: Path, left: float, multi_call: bool, calls: int = 1) -> Optional[str]:
+    """Why a group that WORK does not hold is not started with `left` seconds of this call to go
+    and `calls` - 1 calls to follow on this machine (None: it is): it takes more calls than that,
+    or more time than they leave."""
     run = find_run(work / group.row.id / group.name)
     if run is not None and has_checkpoint(run):
         return None  # it goes on from its checkpoint, whatever is left: it pauses in time
     est = estimate_s(group.row, group.seeds)
     if est is None:
         return None
-    if est > GROUP_TARGET_S:
+    n = calls_needed(est)
+    if n > calls:
         if multi_call:
             return None
-        return (f"not started: estimated {est:.0f} s, more than one call ({GROUP_TARGET_S:.0f} s): it would go "
-                f"on over about {math.ceil(est / GROUP_TARGET_S)} calls on one warm machine (--multi-call)")
-    if est + STARTUP_S > left:
-        return f"not started: estimated {est:.0f} s, {left:.0f} s left in this call"
+        return (f"not started: estimated {est:.0f} s, it would go on over about {n} calls on one warm machine, "
+                f"more than {calls} (--calls, or --multi-call)")
+    later = (n - 1) * (GROUP_TARGET_S - RESTART_S)  # what the calls after this one give it
+    if est + STARTUP_S > left + later:
+        return (f"not started: estimated {est:.0f} s, {left:.0f} s left in this call"
+                + (f" and {later:.0f} s in the {n - 1} after it" if later else ""))
     return None
 
 
@@ -842,7 +877,7 @@ def cmd_run(a, table: Table) -> int:
     pin = gpus is not None and slots > 1  # one GPU per process (on a CPU the slots just run side by side)
     picked = [r for r in table.rows if matches(r, table, a.rows)]
     rows = [r for r in picked if row_state(r, results) not in ("done", "failed")]
-    pending = [g for r in rows for g in pending_groups(r, work, results, group_size(r, a.group_size))]
+    pending = [g for r in rows for g in pending_groups(r, work, results, group_size(r, a.group_size, a.calls))]
     print(f"run: {len(rows)} of {len(picked)} rows not done, {len(pending)} seed group(s) to train, "
           f"budget {a.budget:.0f} s, {slots} slot(s){', dry run' if a.dry_run else ''}", flush=True)
     shipped = {p.name for p in out.iterdir() if p.is_file()}  # files this call already returns
@@ -860,7 +895,7 @@ def cmd_run(a, table: Table) -> int:
                     skip[group.id] = f"not started: no file left in this call ({MAX_FILES} at most)"
                     print(f"  {group.id}: {skip[group.id]}", flush=True)
                     continue
-                why_not = fits(group, work, deadline - time.time(), a.multi_call)
+                why_not = fits(group, work, deadline - time.time(), a.multi_call, a.calls)
                 if why_not:
                     skip[group.id] = why_not
                     print(f"  {group.id}: {why_not}", flush=True)
@@ -879,7 +914,7 @@ def cmd_run(a, table: Table) -> int:
                 if a.dry_run:
                     skip[group.id] = "dry run"
                     break
-                active[slot] = Job(group, slot, cmd, work / group.row.id / group.name, pin)
+                active[slot] = Job(group, slot, cmd, work / group.row.id / group.name, pin, work / "jax_cache")
                 shipped.add(f"{group.id}.tar.gz")
                 break
         if not active:
@@ -1023,7 +1058,7 @@ def cmd_list(a, table: Table) -> int:
     seconds on one H100), then one per run that the results hold of it."""
     results = Path(a.results)
     counts = defaultdict(int)
-    plans = {r.id: plan_text(r, a.group_size) for r in table.rows}
+    plans = {r.id: plan_text(r, a.group_size, a.calls) for r in table.rows}
     width, pw = max(len(r.id) for r in table.rows), max(map(len, plans.values()))
     print(f"{'row':<{width}}  {'figures':<14} seeds  {'groups (estimate, one H100)':<{pw}}  state")
     for row in table.rows:
@@ -1041,16 +1076,17 @@ def cmd_list(a, table: Table) -> int:
             print(f"    lost, kept for the record, not counted: {what}, {at}")
     states = ("done", "in progress", "not started", "failed")
     print(f"{len(table.rows)} rows: " + ", ".join(f"{counts[s]} {s}" for s in states))
-    print(left_to_train(table, results, a.group_size))
+    print(left_to_train(table, results, a.group_size, a.calls))
     return 0
 
 
-def left_to_train(table: Table, results: Path, override: Optional[int] = None) -> str:
-    """The seed groups still to train and their estimated hours on one H100, per figure and in all
-    (a row in several figures counts in each, and once in all), so that a plan of calls can be made."""
+def left_to_train(table: Table, results: Path, override: Optional[int] = None, calls: int = 1) -> str:
+    """The seed groups still to train and their estimated hours on one H100 (restarts included),
+    per figure and in all (a row in several figures counts in each, and once in all), so that a
+    plan of calls can be made."""
     def text(name: str, rows) -> str:
-        groups = [g for r in rows for g in pending_groups(r, Path(os.devnull), results, group_size(r, override))]
-        est = [estimate_s(g.row, g.seeds) for g in groups]
+        groups = [g for r in rows for g in pending_groups(r, Path(os.devnull), results, group_size(r, override, calls))]
+        est = [group_cost_s(g.row, g.seeds) for g in groups]
         unknown = est.count(None)
         return (f"  {name + ':':<9} {len(groups):>4} group(s), {sum(e or 0.0 for e in est) / 3600:5.1f} h"
                 + (f", {unknown} without an estimate" if unknown else ""))
@@ -1500,6 +1536,12 @@ def cmd_selftest(a, _table: Table) -> int:
     for g in groups[:2]:
         procs = json.loads((results / hc / g.split("__")[-1] / "harness.json").read_text())["processes"]
         assert [p["exit"] for p in procs] == [75, 0], procs
+        assert all(p["command"][-2:] == ["--progress-every", "0"] for p in procs), procs
+        # the resumed process loads its epoch from the compile cache in WORK (1.6 s against 8.1 s
+        # on 2 CPU cores): the paused one compiled it before it paused
+        segs = json.loads((results / hc / g.split("__")[-1] / "summary.json").read_text())["segments"]
+        assert segs[1]["compile_s"] < 0.6 * segs[0]["compile_s"], [x["compile_s"] for x in segs]
+    assert any((work / "jax_cache").iterdir())
     # the merge: the row's seeds are both groups' (what plot and table read)
     res = RowResults(tiny.by_id(hc), results)
     assert sorted((int(r["env_steps"]), int(r["seed"])) for r in res.progress()) == \
@@ -1556,6 +1598,8 @@ def main(argv=None) -> int:
     gs = argparse.ArgumentParser(add_help=False)
     gs.add_argument("--group-size", type=int, help="seeds per group, every row (default: each row's estimate "
                     "of what fits one call, as `list` shows)")
+    gs.add_argument("--calls", type=int, default=1, help="size each row's groups to fit this many consecutive "
+                    "calls on one warm machine; for run: this call and the ones that will follow it (default 1)")
     sub.add_parser("list", parents=[gs], help="the rows, their seed groups and their state")
     r = sub.add_parser("run", parents=[gs], help="train the next seed groups that are not done, within a budget")
     r.add_argument("--budget", type=float, required=True, help="seconds this command may take")
@@ -1581,6 +1625,9 @@ def main(argv=None) -> int:
     t.add_argument("--seed", type=int, default=0)
     sub.add_parser("selftest", help="the cycle on point_mass with the tiny table, in a temporary folder")
     a = p.parse_args(argv)
+    for flag in ("calls", "group_size"):
+        if getattr(a, flag, None) is not None and getattr(a, flag) < 1:
+            p.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(a, flag)}")
     table = TABLES[a.table]()
     if a.table != "paper" and a.cmd != "selftest" and a.results is None:
         p.error(f"--table {a.table} needs --results DIR (the repo's results folder is the paper's)")
