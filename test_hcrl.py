@@ -7,6 +7,7 @@ gradients that must vanish are checked to be exactly zero, those that must flow 
 import csv
 import dataclasses
 import functools
+import importlib
 import json
 import math
 import os
@@ -64,6 +65,12 @@ TINY_TD = [a for i, a in enumerate(TINY)  # the baselines refuse the contrastive
 def tiny_for(argv) -> list:
     """TINY, or TINY_TD where argv names a baseline (they refuse HCRL's dims)."""
     return TINY_TD if any(a in hcrl.BASELINES for a in argv) else TINY
+
+
+def benchmark(name: str):
+    """A script of benchmarks/ as a module, for tests of its pure parts."""
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "benchmarks"))
+    return importlib.import_module(name)
 
 
 fast = settings(max_examples=25, deadline=None)
@@ -880,8 +887,7 @@ def test_env_profile_reads_loops_from_hlo():
     """benchmarks/env_profile.py's reading of an optimised HLO: a known-trip loop runs its body
     n times and never its condition; a data-dependent loop runs the given trips, one condition
     more, and sends each condition's result to the host; a conditional counts one round trip."""
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "benchmarks"))
-    import env_profile
+    env_profile = benchmark("env_profile")
 
     def f(x):
         def body(c, _):
@@ -911,8 +917,7 @@ def test_env_profile_probe_steps_as_the_task(backend):
     constraint force."""
     if not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("heavy (two pusher compiles): set HCRL_ALL_ENVS=1")
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "benchmarks"))
-    import env_profile
+    env_profile = benchmark("env_profile")
     env = envs.make_env("pusher_easy", backend=backend)
     run, keys, actions = env_profile.probe_program(env, 2, 4)
     compiled = lambda f: f.lower(keys, actions).compile(compiler_options=ENV_PROBE_OPTIONS)
@@ -929,18 +934,12 @@ def test_env_profile_probe_steps_as_the_task(backend):
         np.testing.assert_allclose(np.asarray(obs), np.asarray(plain), rtol=0, atol=1e-6)
 
 
-def reproduce_module():
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "benchmarks"))
-    import reproduce
-    return reproduce
-
-
 @settings(max_examples=200, deadline=None)
 @given(est=st.floats(1.0, 20_000.0))
 def test_reproduce_calls_needed_is_the_fewest_that_hold_a_group(est):
     """A group of estimate est takes n calls of GROUP_TARGET_S, each after the first paying a
     restart: n calls hold it, n - 1 do not."""
-    R = reproduce_module()
+    R = benchmark("reproduce")
     n = R.calls_needed(est)
     room = lambda k: k * R.GROUP_TARGET_S - (k - 1) * R.RESTART_S
     assert est <= room(n) and (n == 1 or est > room(n - 1))
@@ -951,7 +950,7 @@ def test_reproduce_groups_fit_their_calls():
     not (unless the row has no more), more calls never make groups smaller, and `run` starts a group
     only where this call and the calls after it hold it. ant__hcrl: 3+2 seeds in one call each,
     all 5 over two calls."""
-    R = reproduce_module()
+    R = benchmark("reproduce")
     table = R.TABLES["paper"]()
     for row in table.rows:
         sizes = [R.group_size(row, None, c) for c in (1, 2, 3)]

@@ -1585,6 +1585,17 @@ def cmd_selftest(a, _table: Table) -> int:
     return 0
 
 
+def at_least_one(text: str) -> int:
+    """argparse type of --calls and --group-size (argparse names the flag in its error)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -1596,9 +1607,9 @@ def main(argv=None) -> int:
     p.add_argument("--doc", help=f"the tables' file (default: {DOC.name}; for --table tiny, in --results)")
     sub = p.add_subparsers(dest="cmd", required=True)
     gs = argparse.ArgumentParser(add_help=False)
-    gs.add_argument("--group-size", type=int, help="seeds per group, every row (default: each row's estimate "
+    gs.add_argument("--group-size", type=at_least_one, help="seeds per group, every row (default: each row's estimate "
                     "of what fits one call, as `list` shows)")
-    gs.add_argument("--calls", type=int, default=1, help="size each row's groups to fit this many consecutive "
+    gs.add_argument("--calls", type=at_least_one, default=1, help="size each row's groups to fit this many consecutive "
                     "calls on one warm machine; for run: this call and the ones that will follow it (default 1)")
     sub.add_parser("list", parents=[gs], help="the rows, their seed groups and their state")
     r = sub.add_parser("run", parents=[gs], help="train the next seed groups that are not done, within a budget")
@@ -1625,9 +1636,6 @@ def main(argv=None) -> int:
     t.add_argument("--seed", type=int, default=0)
     sub.add_parser("selftest", help="the cycle on point_mass with the tiny table, in a temporary folder")
     a = p.parse_args(argv)
-    for flag in ("calls", "group_size"):
-        if getattr(a, flag, None) is not None and getattr(a, flag) < 1:
-            p.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(a, flag)}")
     table = TABLES[a.table]()
     if a.table != "paper" and a.cmd != "selftest" and a.results is None:
         p.error(f"--table {a.table} needs --results DIR (the repo's results folder is the paper's)")
