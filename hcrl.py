@@ -1886,7 +1886,22 @@ def exit_code(summary: Dict[str, Any]) -> int:
 # kinematics in an arm's reset under --num-seeds 2: its prefill had not compiled after an hour on
 # 2 cores, and compiles in 28 s with the older emitters, under which one arm seed also trains
 # 70x faster (BENCHMARKS.md §16). Only float rounding changes; a GPU compile never reads them.
-CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# Later XLAs deleted the older emitters and refuse the option by name (jax 0.11.2 does; 0.11.0
+# still takes it), so a run asks for them only where its XLA has them.
+OLDER_CPU_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def cpu_compiler_options() -> Optional[Dict[str, Any]]:
+    """OLDER_CPU_EMITTERS where this XLA's compiler knows the option, else None (its only
+    emitters): a trivial program compiled with it tells which. Asked only on a CPU backend."""
+    try:
+        jax.jit(lambda x: x, compiler_options=OLDER_CPU_EMITTERS).lower(0.0).compile()
+    except jax.errors.JaxRuntimeError as e:
+        if "No such compile option" not in str(e):
+            raise
+        return None
+    return OLDER_CPU_EMITTERS
 
 
 def jitted(train: Train, args: Args, plan: Dict[str, int], report=None):
@@ -1894,7 +1909,7 @@ def jitted(train: Train, args: Args, plan: Dict[str, int], report=None):
     program per device (shard_map); the state is donated from call to call. report: the
     epoch's progress callback (train_epoch), or None."""
     whole = jax.sharding.PartitionSpec()
-    options = CPU_COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
+    options = cpu_compiler_options() if jax.default_backend() == "cpu" else None
 
     def parallel(f, in_specs, out_specs, **jit_kw):
         return jax.jit(over_devices(over_seeds(f, args.num_seeds), args.num_devices, in_specs, out_specs),

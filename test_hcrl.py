@@ -17,6 +17,8 @@ import signal
 import subprocess
 import sys
 import time
+import types
+from typing import NamedTuple
 
 # two CPU devices, for the data-parallel tests (set before jax starts; one-device code uses devices()[0])
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
@@ -28,10 +30,21 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
 # The older CPU fusion emitters for every program of the suite, as hcrl.jitted asks for its own
-# programs on a CPU (hcrl.CPU_COMPILER_OPTIONS): so a test that compares a run with a direct call
+# programs on a CPU (hcrl.cpu_compiler_options): so a test that compares a run with a direct call
 # compares programs built alike, and the suite's compiles take less time (BENCHMARKS.md §16).
-if "xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"]:
-    os.environ["XLA_FLAGS"] += " --xla_cpu_use_fusion_emitters=false"
+# Only where this XLA has them: a flag it does not know in XLA_FLAGS aborts the process that
+# reads it, so a child process asks first.
+OLDER_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def xla_knows(flag: str) -> bool:
+    env = dict(os.environ, XLA_FLAGS=flag, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
+                          env=env, capture_output=True).returncode == 0
+
+
+if "xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"] and xla_knows(OLDER_EMITTERS_FLAG):
+    os.environ["XLA_FLAGS"] += " " + OLDER_EMITTERS_FLAG
 
 import flax  # noqa: E402
 import jax  # noqa: E402
@@ -1014,6 +1027,57 @@ def test_evaluation_plays_each_start_and_goal_both_ways(algo):
         np.testing.assert_allclose(narrow["sampled_final_dist"], narrow["deterministic_final_dist"], rtol=0.05)
 
 
+class ScriptedState(NamedTuple):
+    obs: jax.Array
+    done: jax.Array
+    metrics: dict
+    t: jax.Array
+    reach: jax.Array
+    end: jax.Array
+
+
+class ScriptedEnv:
+    """Episodes whose outcome is known in closed form: episode i ends after end_i steps and is
+    near its goal on steps reach_i and reach_i + 1 only (both drawn from 1..length, so some
+    episodes end before they reach it); dist is the step count. Actions are ignored."""
+
+    def __init__(self, length):
+        self.length = length
+
+    def reset(self, key):
+        reach, end = jax.random.randint(key, (2,), 1, self.length + 1)
+        zero = jnp.zeros(())
+        return ScriptedState(jnp.zeros(3), zero, {"success": zero, "dist": zero}, jnp.zeros((), jnp.int32), reach, end)
+
+    def step(self, st, action):
+        t = st.t + 1
+        near = ((t == st.reach) | (t == st.reach + 1)).astype(jnp.float32)
+        return st._replace(t=t, done=(t >= st.end).astype(jnp.float32),
+                           metrics={"success": near, "dist": t.astype(jnp.float32)})
+
+
+def test_evaluation_metrics_are_per_episode_and_stop_at_its_end():
+    """success_rate: the fraction of episodes near the goal at any step before their end (not
+    at the last step, not after the end: SPEC.md); time_near_goal: the steps near it before the
+    end; final_dist: dist at the end; episode_length: steps to the end, both ways of acting."""
+    length, n = 10, 256
+    env = ScriptedEnv(length)
+    args = types.SimpleNamespace(num_eval_envs=n, episode_length=length)
+    zeros = lambda obs, *_: jnp.zeros((obs.shape[0], 2))  # noqa: E731
+    algo = types.SimpleNamespace(nets=types.SimpleNamespace(actor=types.SimpleNamespace(
+        apply=lambda p, obs: (zeros(obs), zeros(obs)))), act=lambda p, obs, k: zeros(obs))
+    key = jax.random.PRNGKey(3)
+    res = jax.device_get(jax.jit(hcrl.make_evaluate(args, env, algo, hcrl.SINGLE))(None, key))
+    first = jax.vmap(env.reset)(hcrl.SINGLE.split(key, n))
+    reach, end = np.asarray(first.reach), np.asarray(first.end)
+    assert (reach > end).any() and (reach + 1 == end).any() and (reach < end - 1).any()
+    want = {"success_rate": (reach <= end).mean(), "time_near_goal": ((reach <= end).astype(int) + (reach + 1 <= end)).mean(),
+            "final_dist": end.mean(), "episode_length": end.mean()}
+    for way in ("sampled", "deterministic"):
+        for m, v in want.items():
+            np.testing.assert_allclose(res[f"{way}_{m}"], v, rtol=1e-6, err_msg=f"{way}_{m}")
+
+
 def test_auto_reset_draws_new_goals():
     """Inside a rollout, every episode restarts with a fresh goal (JaxGCRL #53 kept the first)."""
     env = envs.make_env("point_mass")
@@ -1080,16 +1144,38 @@ def test_end_to_end_outputs(tmp_path, extra):
 
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])
 def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend):
-    """init, prefill, the epoch and evaluate each get CPU_COMPILER_OPTIONS (the older fusion
+    """init, prefill, the epoch and evaluate each get cpu_compiler_options() (the older fusion
     emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
     is the CPU, and no options elsewhere. Traced only: jax.jit is replaced by a recorder."""
     args, train, _, _ = nets_and_batch(("--num-seeds", "2"))
+    want = hcrl.cpu_compiler_options() if backend == "cpu" else None  # asked before jit is replaced
     seen = []
     monkeypatch.setattr(hcrl.jax, "default_backend", lambda: backend)
     monkeypatch.setattr(hcrl.jax, "jit", lambda f, **kw: seen.append(kw.get("compiler_options", "absent")) or f)
     assert len(hcrl.jitted(train, args, hcrl.run_plan(args))) == len(seen) == 4
-    want = hcrl.CPU_COMPILER_OPTIONS if backend == "cpu" else None
-    assert seen == [want] * 4 and hcrl.CPU_COMPILER_OPTIONS == {"xla_cpu_use_fusion_emitters": False}
+    assert seen == [want] * 4
+
+
+def test_cpu_options_are_the_older_emitters_exactly_where_xla_has_them(monkeypatch):
+    """cpu_compiler_options() is OLDER_CPU_EMITTERS where XLA compiles with them, and None where
+    it refuses the option by name (jax 0.11.2 deleted those emitters: a run there must not fail);
+    any other compile error is raised. The suite's XLA_FLAGS follow the same answer."""
+    known = xla_knows(OLDER_EMITTERS_FLAG)
+    real = hcrl.OLDER_CPU_EMITTERS
+    cases = [(real, real if known else None), ({"xla_cpu_no_such_option_here": False}, None),
+             ({"xla_backend_optimization_level": "high"}, jax.errors.JaxRuntimeError)]  # not an int
+    try:
+        for options, want in cases:
+            monkeypatch.setattr(hcrl, "OLDER_CPU_EMITTERS", options)
+            hcrl.cpu_compiler_options.cache_clear()
+            if want is jax.errors.JaxRuntimeError:
+                with pytest.raises(want, match="xla_backend_optimization_level"):
+                    hcrl.cpu_compiler_options()
+            else:
+                assert hcrl.cpu_compiler_options() == want
+    finally:
+        hcrl.cpu_compiler_options.cache_clear()
+    assert (OLDER_EMITTERS_FLAG in os.environ["XLA_FLAGS"]) == known
 
 
 def test_two_seeds_in_one_process(tmp_path):
@@ -1410,7 +1496,7 @@ def test_stop_after_seconds_pauses_and_the_run_resumes_exactly(straight, tmp_pat
     """A budget already spent pauses before the first epoch: a checkpoint, status paused, exit
     code 75. The resume runs the rest with in-epoch progress lines (after every 3rd training
     step), which change no number beyond float rounding: the epoch with the callback is another
-    program, which XLA's CPU fusion emitters of CPU_COMPILER_OPTIONS may round differently."""
+    program, which XLA's CPU fusion emitters of cpu_compiler_options() may round differently."""
     paused, rows = resumable_run(tmp_path, *FOUR, "--stop-after-seconds", "0.001")
     on_disk = json.load(open(os.path.join(paused["run_dir"], "summary.json")))
     assert on_disk["status"] == "paused" and on_disk["env_steps"] == 40 and not rows
@@ -1577,21 +1663,65 @@ def test_td_target_matches_numpy(algo):
     nxt, r = np.asarray(b.next_obs, np.float64), np.asarray(b.reward)
     if algo == "sac":
         y = hcrl.sac_target(params, train.nets, b, args.discounting, key)
-        mean, log_std = np_actor(params["actor"], nxt)  # the online actor
-        eps = np.asarray(jax.random.normal(key, mean.shape))
-        a = np.tanh(mean + np.exp(log_std) * eps)
-        log_prob = (-0.5 * eps**2 - log_std - 0.5 * np.log(2 * np.pi) - np.log(1 - a**2 + 1e-6)).sum(-1)
+        a, log_prob = np_policy_sample(params["actor"], nxt, key)  # the online actor
         v = np_min_q(params["target"]["critic"], nxt, a) - np.exp(0.4) * log_prob
-    else:
-        y = hcrl.td3_target(params, train.nets, b, args.discounting, key, args.smoothing_noise, args.noise_clip)
+    else:  # a smoothing scale at which the noise's clip binds (JaxGCRL's 0.2 seldom does on 12 draws)
+        y = hcrl.td3_target(params, train.nets, b, args.discounting, key, 1.0, 0.5)
         mean, _ = np_actor(params["target"]["actor"], nxt)
-        noise = np.clip(0.2 * np.asarray(jax.random.normal(key, mean.shape)), -0.5, 0.5)
-        v = np_min_q(params["target"]["critic"], nxt, np.clip(np.tanh(mean) + noise, -1, 1))
+        eps = np.asarray(jax.random.normal(key, mean.shape))
+        assert (np.abs(eps) > 0.5).any() and (np.abs(eps) < 0.5).any()
+        v = np_min_q(params["target"]["critic"], nxt, np.clip(np.tanh(mean) + np.clip(eps, -0.5, 0.5), -1, 1))
     ref = r + 0.9 * (1 - terminated) * v
     np.testing.assert_allclose(np.asarray(y), ref, rtol=1e-4, atol=1e-4)
     assert np.asarray(y)[0] == 1.0 and np.asarray(y)[4] == 0.0  # terminated: the reward alone
     done = np.maximum(terminated, truncated)  # JaxGCRL TD3 treats a time limit as terminal: differs
     assert np.abs(r + 0.9 * (1 - done) * v - np.asarray(y))[[1, 5]].min() > 1e-3
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_baseline_losses_match_numpy_and_move_only_their_own_networks(algo):
+    """The critics' loss 0.5 sum_k mean_i (Q_k(o_i, a_i) - y_i)^2 with both twins in it and its
+    gradient in both; SAC's actor loss mean_i [alpha log pi(a_i|o_i) - min_k Q_k(o_i, a_i)] and
+    TD3's -mean_i Q_1(o_i, tanh(mean(o_i))), each against float64 numpy, with no gradient into
+    the critics; TD3's exploration clip(tanh(mean) + clip(sigma N, +-c), +-1) where both clips bind."""
+    env, args, train, ts = td_setup(algo)
+    params = dict(ts.params, critic=perturbed(ts.params["critic"], 4))
+    rng = np.random.default_rng(1)
+    n = 16
+    obs64, act64 = rng.normal(size=(n, 6)), rng.uniform(-1, 1, size=(n, 2))
+    obs, act = jnp.asarray(obs64, jnp.float32), jnp.asarray(act64, jnp.float32)
+    y = jnp.asarray(rng.normal(size=n), jnp.float32)
+    zeros = jnp.zeros(n)
+    b = hcrl.TDBatch(obs=obs, action=act, reward=zeros, next_obs=obs, terminated=zeros, relabelled=zeros > 0)
+    c = np_params(params["critic"])
+    q = [np_mlp(c[k], np.concatenate([obs64, act64], -1))[:, 0] for k in ("q1", "q2")]
+    loss, q_mean = hcrl.q_loss(params["critic"], train.nets, b, y)
+    want = 0.5 * (np.mean((q[0] - np.asarray(y)) ** 2) + np.mean((q[1] - np.asarray(y)) ** 2))
+    np.testing.assert_allclose([float(loss), float(q_mean)], [want, q[0].mean()], rtol=1e-4, atol=1e-5)
+    grads = jax.grad(lambda critic: hcrl.q_loss(critic, train.nets, b, y)[0])(params["critic"])
+    assert all(sum(float(jnp.abs(x).sum()) for x in jax.tree.leaves(grads[k])) > 0 for k in ("q1", "q2"))
+
+    key = jax.random.PRNGKey(5)
+    if algo == "sac":
+        f = lambda actor, critic: hcrl.sac_actor_loss(actor, critic, jnp.asarray(0.3), train.nets, obs, key)[0]  # noqa: E731
+        a_pi, log_prob = np_policy_sample(params["actor"], obs64, key)
+        want = np.mean(np.exp(0.3) * log_prob - np_min_q(c, obs64, a_pi))
+    else:
+        f = lambda actor, critic: hcrl.td3_actor_loss(actor, critic, train.nets, obs)  # noqa: E731
+        mean, _ = np_actor(np_params(params["actor"]), obs64)
+        want = -np.mean(np_mlp(c["q1"], np.concatenate([obs64, np.tanh(mean)], -1))[:, 0])
+    np.testing.assert_allclose(float(f(params["actor"], params["critic"])), want, rtol=1e-4, atol=1e-5)
+    g_actor, g_critic = jax.grad(f, argnums=(0, 1))(params["actor"], params["critic"])
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g_critic))
+    assert sum(float(jnp.abs(x).sum()) for x in jax.tree.leaves(g_actor)) > 0
+
+    if algo == "td3":
+        mean = 2.0 * rng.normal(size=(n, 2))
+        eps = np.asarray(jax.random.normal(key, mean.shape))
+        inner = np.tanh(mean) + np.clip(eps, -0.5, 0.5)
+        assert (np.abs(eps) > 0.5).any() and (np.abs(inner) > 1).any()  # both clips bind
+        np.testing.assert_allclose(np.asarray(hcrl.td3_explore(jnp.asarray(mean, jnp.float32), key, 1.0, 0.5)),
+                                   np.clip(inner, -1, 1), rtol=1e-5, atol=1e-6)
 
 
 def td_buffer(num_envs=3, steps=90, cap=60, seed=0):

@@ -1,7 +1,7 @@
 """What XLA's CPU fusion emitters cost a CPU run (BENCHMARKS.md §16): each config of CONFIGS
-trained by hcrl.py twice, one process at a time, with hcrl.CPU_COMPILER_OPTIONS (the older
-emitters, hcrl.py's choice on a CPU) and with XLA's default (the options emptied), one JSON line
-per run: compile, prefill (its compile included), steady env steps/s, wall time.
+trained by hcrl.py twice, one process at a time, with hcrl.cpu_compiler_options() (the older
+emitters, hcrl.py's choice on a CPU where XLA still has them) and with XLA's default (no options),
+one JSON line per run: compile, prefill (its compile included), steady env steps/s, wall time.
 
     python benchmarks/cpu_emitters.py --out benchmarks/results/cpu_emitters.jsonl
     python benchmarks/cpu_emitters.py --configs ant_2seeds --limit 900
@@ -27,8 +27,9 @@ CONFIGS = {
     "arm_push_easy_1seed": ["--env", "arm_push_easy", *TINY],
     "arm_push_easy_2seeds": ["--env", "arm_push_easy", *TINY, "--num-seeds", "2"],
 }
-# hcrl.main with XLA's default emitters: the same script with its CPU options emptied
-DEFAULT = "import sys, hcrl; hcrl.CPU_COMPILER_OPTIONS = {}; sys.exit(hcrl.exit_code(hcrl.main(hcrl.parse_args(sys.argv[1:]))))"
+# hcrl.main with XLA's default emitters: the same script without its CPU options
+DEFAULT = ("import sys, hcrl; hcrl.cpu_compiler_options = lambda: None; "
+           "sys.exit(hcrl.exit_code(hcrl.main(hcrl.parse_args(sys.argv[1:]))))")
 
 
 def one(name, emitters, limit):

@@ -98,10 +98,58 @@ MUTANTS = {
     "stage2_no_grad_into_psi1": ("stage 2's Adam leaves psi1 alone",
                                  'first = {"state_goal": ("psi2",), "stop_grad": ()}.get(c.ablation, ("psi1",))',
                                  'first = {"state_goal": ("psi2",), "stop_grad": ()}.get(c.ablation, ())'),
+    # the baselines (SAC, TD3, HER) and the evaluation: the curves they draw sit beside HCRL's
+    "td_no_termination": ("TD target bootstraps through a termination", "return reward + gamma * (1.0 - terminated) * next_value",
+                          "return reward + gamma * next_value"),
+    "sac_target_max": ("SAC target: max of the twin targets", "v = jnp.minimum(q1, q2) - jnp.exp(params",
+                       "v = jnp.maximum(q1, q2) - jnp.exp(params"),
+    "sac_target_no_entropy": ("SAC target without - alpha log pi(a'|s')",
+                              "v = jnp.minimum(q1, q2) - jnp.exp(params[\"log_alpha\"]) * log_prob",
+                              "v = jnp.minimum(q1, q2)"),
+    "sac_target_online_critic": ("SAC target from the online critics",
+                                 "q1, q2 = twin_q(params[\"target\"][\"critic\"], nets, b.next_obs, a_next)\n    v =",
+                                 "q1, q2 = twin_q(params[\"critic\"], nets, b.next_obs, a_next)\n    v ="),
+    "td3_target_online_actor": ("TD3 target action from the online actor",
+                                "mean, _ = nets.actor.apply(params[\"target\"][\"actor\"], b.next_obs)",
+                                "mean, _ = nets.actor.apply(params[\"actor\"], b.next_obs)"),
+    "td3_smoothing_unclipped": ("TD3 target smoothing noise not clipped",
+                                "noise = jnp.clip(smoothing * normal(key, mean.shape), -clip, clip)",
+                                "noise = smoothing * normal(key, mean.shape)"),
+    "q_loss_one_critic": ("critic loss trains Q_1 only", "0.5 * (jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2))",
+                          "jnp.mean((q1 - y) ** 2)"),
+    "sac_actor_q1": ("SAC actor climbs Q_1, not min_k Q_k", "log_prob - jnp.minimum(q1, q2)), log_prob",
+                     "log_prob - q1), log_prob"),
+    "sac_actor_critic_gradient": ("SAC actor loss moves the critics (stop-gradient dropped)",
+                                  "q1, q2 = twin_q(jax.lax.stop_gradient(critic), nets, obs, a)",
+                                  "q1, q2 = twin_q(critic, nets, obs, a)"),
+    "td3_actor_sign": ("TD3 actor descends Q_1", "return -jnp.mean(q1)", "return jnp.mean(q1)"),
+    "soft_update_reversed": ("Polyak weights swapped", "(1 - tau) * t + tau * o", "tau * t + (1 - tau) * o"),
+    "td3_no_delay": ("TD3 actor and targets every update", "delayed = opt[\"step\"] % policy_delay == 0",
+                     "delayed = opt[\"step\"] >= 0"),
+    "td3_explore_unclipped": ("TD3 exploration noise not clipped",
+                              "eps = jnp.clip(noise * normal(key, mean.shape), -clip, clip)",
+                              "eps = noise * normal(key, mean.shape)"),
+    "her_goal_now": ("HER goal from o_t, not a future o_t'", "achieved_goal(take(\"obs\", row_f))",
+                     "achieved_goal(take(\"obs\", row))"),
+    "her_reward_current_state": ("TD reward from s_t, not s_{t+1}", "reward = success(next_obs)",
+                                 "reward = success(jnp.concatenate([obs[:, :state_dim], g], -1))"),
+    "her_ratio_inverted": ("HER relabels 1 - her_ratio", "< her_ratio", "> her_ratio"),
+    "eval_success_at_end": ("evaluation: success on the last step only, not ever reached",
+                            "jnp.maximum(reached, success)", "success"),
+    "eval_final_dist_after_done": ("evaluation: final distance from the scan's last step, not the episode's",
+                                   'final_dist = jnp.where(active > 0, nxt.metrics["dist"], final_dist)',
+                                   'final_dist = nxt.metrics["dist"]'),
+    "eval_length_after_done": ("evaluation: episode length counts steps after the end", "length = length + active",
+                               "length = length + 1"),
+    "cpu_options_always": ("the older CPU emitters asked for where XLA refuses them",
+                           "        return None\n    return OLDER_CPU_EMITTERS", "        return OLDER_CPU_EMITTERS\n    return OLDER_CPU_EMITTERS"),
+    "eval_after_done": ("evaluation counts steps after the episode ended", "success = nxt.metrics[\"success\"] * active",
+                        "success = nxt.metrics[\"success\"]"),
 }
 
 
 def run_one(name, old, new, out_dir):
+    """The fast tests on a scratch copy with `old` replaced by `new` in hcrl.py (old == new: unmutated)."""
     src = open(os.path.join(HERE, "hcrl.py")).read()
     if src.count(old) != 1:
         return "not applied", f"{src.count(old)} matches", 0.0
@@ -110,12 +158,14 @@ def run_one(name, old, new, out_dir):
     for f in ("hcrl.py", "envs.py", "test_hcrl.py", "pytest.ini"):
         shutil.copy(os.path.join(HERE, f), work)
     open(os.path.join(work, "hcrl.py"), "w").write(src.replace(old, new))
-    os.symlink(os.path.join(HERE, ".jax_cache"), os.path.join(work, ".jax_cache"))  # shared compile cache
+    # the tests of benchmarks/ scripts import them; the compile cache is shared between copies
+    for d in ("benchmarks", ".jax_cache"):
+        os.symlink(os.path.join(HERE, d), os.path.join(work, d))
     t0 = time.time()
     r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly", "-k", FAST],
                        cwd=work, capture_output=True, text=True)
     failed = re.findall(r"^FAILED (\S+)", r.stdout, re.M) or re.findall(r"^ERROR (\S+)", r.stdout, re.M)
-    verdict = "caught" if r.returncode not in (0, 5) else "SURVIVED"
+    verdict = {0: "SURVIVED", 5: "no tests ran"}.get(r.returncode, "caught")
     return verdict, (failed[0].split("::")[-1] if failed else r.stdout.strip().splitlines()[-1]), time.time() - t0
 
 
@@ -127,6 +177,12 @@ def main():
     os.makedirs(os.path.join(HERE, ".jax_cache"), exist_ok=True)
     lines = ["| mutant | what breaks | verdict | first failing test | s |", "|---|---|---|---|---:|"]
     with tempfile.TemporaryDirectory() as out_dir:
+        # a mutant counts as caught only if the same tests pass on the same scratch copy unmutated
+        anchor = next(iter(MUTANTS.values()))[1]
+        verdict, test, dt = run_one("unmutated", anchor, anchor, out_dir)
+        if verdict != "SURVIVED":
+            sys.exit(f"the fast tests fail on an unmutated copy ({test}, {dt:.0f} s): fix that first")
+        print(f"unmutated copy: the fast tests pass ({test}, {dt:.0f} s)", flush=True)
         for name, (what, old, new) in MUTANTS.items():
             if a.only and name not in a.only:
                 continue
@@ -136,7 +192,7 @@ def main():
     if a.out:
         open(a.out, "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
-    return int(any("SURVIVED" in ln or "not applied" in ln for ln in lines))
+    return int(any(bad in ln for ln in lines for bad in ("SURVIVED", "not applied", "no tests ran")))
 
 
 if __name__ == "__main__":
