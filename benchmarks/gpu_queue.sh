@@ -23,7 +23,8 @@
 #   STAGE=update_speed  #21's update per variant (default, --fused-encoders, --pallas-mlp, matmul
 #                   precisions; 1 and 5 seeds: benchmarks/update_speed.py) from UTREE (default
 #                   .trees/issue21: `mkdir -p .trees/issue21 && git archive issue21-speed hcrl.py envs.py
-#                   pallas_mlp.py benchmarks/update_speed.py | tar -x -C .trees/issue21` while the branch
+#                   pallas_mlp.py benchmarks/update_speed.py | tar -x -C .trees/issue21 && git rev-parse
+#                   --short issue21-speed > .trees/issue21/COMMIT` while the branch
 #                   is unmerged; `.` once it is), USEEDS seed counts (default "1 5"), UVARIANTS the variants
 #                   (default: all): update_speed.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
@@ -113,6 +114,8 @@ env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backe
     2>&1 | grep -v "^$" ;;
 side_by_side) ut=${UTREE:-.trees/issue21}; mkdir -p "$OUT/sbs"
   [ -f "$ut/hcrl.py" ] && [ -f .anchor/run_anchor.sh ] || { echo "side_by_side: no $ut/hcrl.py or .anchor"; exit 2; }
+  # a tree's summaries name the checkout around it; its own commit, where written, goes beside them
+  [ -f "$ut/COMMIT" ] && echo "tree $ut at $(cat "$ut/COMMIT")" | tee "$OUT/sbs/TREE_COMMIT"
   for item in ${SBS:-anchor:spring hcrl:spring hcrl:spring:fused crl:spring anchor:mjx hcrl:mjx:fused crl:mjx hcrl:spring:fused:s5}; do
     IFS=: read -r algo backend mods <<< "$item"; name=sbs_${item//:/_}
     if [ "$algo" = anchor ]; then
