@@ -1071,7 +1071,8 @@ def test_evaluation_metrics_are_per_episode_and_stop_at_its_end():
     first = jax.vmap(env.reset)(hcrl.SINGLE.split(key, n))
     reach, end = np.asarray(first.reach), np.asarray(first.end)
     assert (reach > end).any() and (reach + 1 == end).any() and (reach < end - 1).any()
-    want = {"success_rate": (reach <= end).mean(), "time_near_goal": ((reach <= end).astype(int) + (reach + 1 <= end)).mean(),
+    near_steps = (reach <= end).astype(int) + (reach + 1 <= end)
+    want = {"success_rate": (reach <= end).mean(), "time_near_goal": near_steps.mean(),
             "final_dist": end.mean(), "episode_length": end.mean()}
     for way in ("sampled", "deterministic"):
         for m, v in want.items():
