@@ -1601,17 +1601,20 @@ def versions() -> Dict[str, Any]:
     return {**out, **git_state(os.path.dirname(os.path.abspath(__file__)))}
 
 
-def git_state(folder: str) -> Dict[str, Any]:
+def git_state(folder: str, sources=("hcrl.py", "envs.py")) -> Dict[str, Any]:
     """The commit checked out at `folder`, and whether tracked files differ from it: a commit
-    alone would misname a run of uncommitted changes."""
+    alone would misname a run of uncommitted changes. "unknown" outside a checkout, and where
+    the run's sources are not files of the checkout around them (a copy in an ignored folder of
+    another checkout), whose commit says nothing of them."""
     def git(*cmd):
         r = subprocess.run(["git", *cmd], capture_output=True, text=True, cwd=folder)
         return r.stdout.strip() if r.returncode == 0 else None
     try:
         commit, status = git("rev-parse", "HEAD"), git("status", "--porcelain", "--untracked-files=no")
+        tracked = git("ls-files", "--error-unmatch", *sources)
     except OSError:
-        commit = status = None
-    if commit is None or len(commit) != 40 or status is None:
+        commit = status = tracked = None
+    if commit is None or len(commit) != 40 or status is None or tracked is None:
         return {"git_commit": "unknown", "git_dirty": "unknown"}
     return {"git_commit": commit, "git_dirty": bool(status)}
 

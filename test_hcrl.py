@@ -1107,18 +1107,25 @@ def run_cli(tmp_path, *extra):
 
 def test_git_state_names_the_commit_and_uncommitted_changes(tmp_path):
     """A run records its commit, and whether tracked files differed from it; outside a
-    checkout both are "unknown", never a guess."""
-    assert hcrl.git_state(str(tmp_path)) == {"git_commit": "unknown", "git_dirty": "unknown"}
+    checkout, or from a copy of the sources that the checkout around it does not track (an
+    ignored folder), both are "unknown", never a guess."""
+    unknown = {"git_commit": "unknown", "git_dirty": "unknown"}
+    assert hcrl.git_state(str(tmp_path)) == unknown
     git = lambda *cmd: subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *cmd],  # noqa: E731
                                       cwd=tmp_path, check=True, capture_output=True)
     git("init", "-q")
-    (tmp_path / "f.py").write_text("a = 1\n")
-    git("add", "f.py")
+    for f in ("hcrl.py", "envs.py", ".gitignore"):
+        (tmp_path / f).write_text("copies/\n" if f == ".gitignore" else "a = 1\n")
+    git("add", "hcrl.py", "envs.py", ".gitignore")
     git("commit", "-q", "-m", "c")
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
     (tmp_path / "untracked.txt").write_text("x")  # untracked files do not make a run dirty
     assert hcrl.git_state(str(tmp_path)) == {"git_commit": head, "git_dirty": False}
-    (tmp_path / "f.py").write_text("a = 2\n")
+    (tmp_path / "copies").mkdir()
+    for f in ("hcrl.py", "envs.py"):
+        shutil.copy(tmp_path / f, tmp_path / "copies" / f)
+    assert hcrl.git_state(str(tmp_path / "copies")) == unknown
+    (tmp_path / "envs.py").write_text("a = 2\n")
     assert hcrl.git_state(str(tmp_path)) == {"git_commit": head, "git_dirty": True}
 
 
