@@ -1079,39 +1079,34 @@ def make_update_loop(args: Args, update_fn):
 
 
 def make_evaluate(args: Args, env, algo: Algorithm, dev: Devices):
-    local_eval_envs = args.num_eval_envs // dev.n
+    n = args.num_eval_envs // dev.n  # this device's eval envs
 
-    def rollout(actor_params, inner, act_key):
-        """One episode per eval env from `inner`: tanh(mean) actions, or sampled ones with act_key."""
-        zeros = jnp.zeros(local_eval_envs)
+    def evaluate(actor_params, key):
+        """One episode per eval env, each start and goal played twice (a paired comparison):
+        with sampled actions, as the paper's curves were measured, and with the deterministic
+        tanh(mean), the policy one would deploy. The two copies step side by side in one scan
+        (envs 0..n-1 sampled, n..2n-1 deterministic): half the sequential steps of two scans."""
+        first = jax.vmap(env.reset)(dev.split(key, n))
+        zeros = jnp.zeros(2 * n)
 
         def one_step(carry, k):
             inner, active, reached, near, length, final_dist = carry
-            if k is None:
-                action = jnp.tanh(algo.nets.actor.apply(actor_params, inner.obs)[0])
-            else:
-                action = algo.act(actor_params, inner.obs, k)
-            nxt = jax.vmap(env.step)(inner, action)
-            success = nxt.metrics["success"] * active
+            sampled = algo.act(actor_params, inner.obs[:n], k)
+            deterministic = jnp.tanh(algo.nets.actor.apply(actor_params, inner.obs[n:])[0])
+            nxt = jax.vmap(env.step)(inner, jnp.concatenate([sampled, deterministic]))
+            success = nxt.metrics["success"] * active  # nothing counts after an episode's end
             length = length + active
             final_dist = jnp.where(active > 0, nxt.metrics["dist"], final_dist)
             active = active * (1 - nxt.done)
             return (nxt, active, jnp.maximum(reached, success), near + success, length, final_dist), None
 
-        carry = (inner, jnp.ones(local_eval_envs), zeros, zeros, zeros, zeros)
-        keys = None if act_key is None else jax.random.split(act_key, args.episode_length)
-        (_, _, reached, near, length, final_dist), _ = jax.lax.scan(one_step, carry, keys, args.episode_length)
-        return {"success_rate": reached.mean(), "time_near_goal": near.mean(),
-                "final_dist": final_dist.mean(), "episode_length": length.mean()}
-
-    def evaluate(actor_params, key):
-        """One episode per eval env, each start and goal played twice (a paired comparison):
-        with sampled actions, as the paper's curves were measured, and with the deterministic
-        tanh(mean), the policy one would deploy."""
-        inner = jax.vmap(env.reset)(dev.split(key, local_eval_envs))
-        res = {f"sampled_{m}": v for m, v in rollout(actor_params, inner, jax.random.fold_in(key, 1)).items()}
-        res.update({f"deterministic_{m}": v for m, v in rollout(actor_params, inner, None).items()})
-        return dev.mean(res)
+        carry = (jax.tree.map(lambda x: jnp.concatenate([x, x]), first), jnp.ones(2 * n), zeros, zeros, zeros, zeros)
+        keys = jax.random.split(jax.random.fold_in(key, 1), args.episode_length)
+        (_, _, reached, near, length, final_dist), _ = jax.lax.scan(one_step, carry, keys)
+        per_episode = {"success_rate": reached, "time_near_goal": near, "final_dist": final_dist,
+                       "episode_length": length}
+        return dev.mean({f"{way}_{m}": v[half].mean() for m, v in per_episode.items()
+                         for way, half in (("sampled", slice(None, n)), ("deterministic", slice(n, None)))})
 
     return evaluate
 

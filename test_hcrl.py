@@ -1039,7 +1039,7 @@ class ScriptedState(NamedTuple):
 class ScriptedEnv:
     """Episodes whose outcome is known in closed form: episode i ends after end_i steps and is
     near its goal on steps reach_i and reach_i + 1 only (both drawn from 1..length, so some
-    episodes end before they reach it); dist is the step count. Actions are ignored."""
+    episodes end before they reach it); dist is the step count plus the action's first entry."""
 
     def __init__(self, length):
         self.length = length
@@ -1053,28 +1053,29 @@ class ScriptedEnv:
         t = st.t + 1
         near = ((t == st.reach) | (t == st.reach + 1)).astype(jnp.float32)
         return st._replace(t=t, done=(t >= st.end).astype(jnp.float32),
-                           metrics={"success": near, "dist": t.astype(jnp.float32)})
+                           metrics={"success": near, "dist": t + action[0]})
 
 
 def test_evaluation_metrics_are_per_episode_and_stop_at_its_end():
     """success_rate: the fraction of episodes near the goal at any step before their end (not
     at the last step, not after the end: SPEC.md); time_near_goal: the steps near it before the
-    end; final_dist: dist at the end; episode_length: steps to the end, both ways of acting."""
+    end; final_dist: dist at the end; episode_length: steps to the end, both ways of acting, each
+    reported under its own name (the stub samples 1 and its tanh(mean) is 0, which dist shows)."""
     length, n = 10, 256
     env = ScriptedEnv(length)
     args = types.SimpleNamespace(num_eval_envs=n, episode_length=length)
-    zeros = lambda obs, *_: jnp.zeros((obs.shape[0], 2))  # noqa: E731
+    zeros = lambda obs: jnp.zeros((obs.shape[0], 2))  # noqa: E731
     algo = types.SimpleNamespace(nets=types.SimpleNamespace(actor=types.SimpleNamespace(
-        apply=lambda p, obs: (zeros(obs), zeros(obs)))), act=lambda p, obs, k: zeros(obs))
+        apply=lambda p, obs: (zeros(obs), zeros(obs)))), act=lambda p, obs, k: zeros(obs) + 1)
     key = jax.random.PRNGKey(3)
     res = jax.device_get(jax.jit(hcrl.make_evaluate(args, env, algo, hcrl.SINGLE))(None, key))
     first = jax.vmap(env.reset)(hcrl.SINGLE.split(key, n))
     reach, end = np.asarray(first.reach), np.asarray(first.end)
     assert (reach > end).any() and (reach + 1 == end).any() and (reach < end - 1).any()
     near_steps = (reach <= end).astype(int) + (reach + 1 <= end)
-    want = {"success_rate": (reach <= end).mean(), "time_near_goal": near_steps.mean(),
-            "final_dist": end.mean(), "episode_length": end.mean()}
-    for way in ("sampled", "deterministic"):
+    for way, action in (("sampled", 1.0), ("deterministic", 0.0)):
+        want = {"success_rate": (reach <= end).mean(), "time_near_goal": near_steps.mean(),
+                "final_dist": end.mean() + action, "episode_length": end.mean()}
         for m, v in want.items():
             np.testing.assert_allclose(res[f"{way}_{m}"], v, rtol=1e-6, err_msg=f"{way}_{m}")
 
