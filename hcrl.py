@@ -1105,8 +1105,8 @@ def make_evaluate(args: Args, env, algo: Algorithm, dev: Devices):
         (_, _, reached, near, length, final_dist), _ = jax.lax.scan(one_step, carry, keys)
         per_episode = {"success_rate": reached, "time_near_goal": near, "final_dist": final_dist,
                        "episode_length": length}
-        return dev.mean({f"{way}_{m}": v[half].mean() for m, v in per_episode.items()
-                         for way, half in (("sampled", slice(None, n)), ("deterministic", slice(n, None)))})
+        halves = {"sampled": slice(None, n), "deterministic": slice(n, None)}
+        return dev.mean({f"{way}_{m}": v[half].mean() for m, v in per_episode.items() for way, half in halves.items()})
 
     return evaluate
 

@@ -37,6 +37,7 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
 OLDER_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
+@functools.cache
 def xla_knows(flag: str) -> bool:
     env = dict(os.environ, XLA_FLAGS=flag, JAX_PLATFORMS="cpu")
     return subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
