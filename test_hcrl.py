@@ -922,6 +922,25 @@ def test_env_profile_reads_loops_from_hlo():
     assert one["host_launches_per_call"] == one["kernels_per_call"]  # no command buffers on a CPU
 
 
+@fast
+@given(ivs=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 300)), min_size=1, max_size=12))
+def test_kernel_time_counts_busy_time_once(ivs):
+    """throughput.py's profile summary: the busy time is the union of the kernels' intervals, so it
+    lies between the longest kernel and their sum, equals the sum where none overlap, and is the
+    span where the kernels leave no gap; kernels per update are the events over the updates."""
+    tp = benchmark("throughput")
+    busy = tp.busy_ns(ivs)
+    assert max(d for _, d in ivs) <= busy <= sum(d for _, d in ivs)
+    chained = [(sum(d for _, d in ivs[:i]), d) for i, (_, d) in enumerate(ivs)]  # back to back
+    assert tp.busy_ns(chained) == sum(d for _, d in ivs)
+    events = [(f"k{i % 3}", s, d) for i, (s, d) in enumerate(ivs)]
+    t = tp.kernel_time(events, 4)
+    span = max(s + d for s, d in ivs) - min(s for s, _ in ivs)
+    assert t["kernels_per_update"] == len(ivs) / 4 and t["busy_us_per_update"] * 4e3 == pytest.approx(busy)
+    assert t["busy_fraction"] == (pytest.approx(busy / span) if span else 1.0)
+    assert sum(k["count_per_update"] for k in t["top_kernels"]) * 4 == len(ivs)
+
+
 @pytest.mark.parametrize("backend", ["mjx", "generalized"])
 def test_env_profile_probe_steps_as_the_task(backend):
     """The profile's probe (the task's step with its substeps replayed to read the solver: MJX's

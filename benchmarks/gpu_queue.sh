@@ -20,13 +20,11 @@
 #                   plan's length), alternating this tree and an older one (TREE, default .trees/0f5178a:
 #                   make it with `mkdir -p .trees/0f5178a && git archive 0f5178a hcrl.py envs.py | tar -x
 #                   -C .trees/0f5178a`, and carry .trees), REPS times each (default 2): spread.tar.gz
-#   STAGE=update_speed  #21's update per variant (default, --fused-encoders, --pallas-mlp, matmul
-#                   precisions; 1 and 5 seeds: benchmarks/update_speed.py) from UTREE (default
-#                   .trees/issue21: `mkdir -p .trees/issue21 && git archive issue21-speed hcrl.py envs.py
-#                   pallas_mlp.py benchmarks/update_speed.py | tar -x -C .trees/issue21 && git rev-parse
-#                   --short issue21-speed > .trees/issue21/COMMIT` while the branch
-#                   is unmerged; `.` once it is), USEEDS seed counts (default "1 5"), UVARIANTS the variants
-#                   (default: all): update_speed.json
+#   STAGE=update_bound  #21: what bounds an update of this tree on ant (spring) at the paper config:
+#                   µs, kernels and profiled busy time per update (throughput.py --breakdown --trace)
+#                   of hcrl and crl at 1 and 5 seeds, then hcrl's one seed at each matmul precision
+#                   (JAX_DEFAULT_MATMUL_PRECISION), then the env-only ceiling on this card:
+#                   update_bound_{s1,s5,float32,tensorfloat32,bfloat16,ceiling_spring,ceiling_mjx}.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
 #                   §14d): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
@@ -43,8 +41,9 @@
 #                   machine, --multi-call for the rows whose one seed takes more than a call, --dry-run)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
-#                   beside ours from UTREE (default .trees/issue21), one run per item of SBS (default
-#                   below): anchor:BACKEND, or ALGO:BACKEND[:fused][:pallas][:bf16][:noat][:sN] (N seeds;
+#                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
+#                   .trees/NAME with its COMMIT file, carried), one run per item of SBS (default
+#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:sN] (N seeds;
 #                   noat: XLA's GEMM autotuning off, for compile time);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
@@ -105,18 +104,22 @@ spread) for rep in $(seq "${REPS:-2}"); do
     done
   done
   tar czf "$OUT/spread.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d spread_*) && rm -f "$OUT"/spread_* ;;
-update_speed) u=${UTREE:-.trees/issue21}/benchmarks/update_speed.py
-  [ -f "$u" ] || { echo "update_speed: no $u (see STAGE=update_speed above)"; exit 2; }
-  timeout ${LIMIT:-560} python3 "$u" --seeds ${USEEDS:-1 5} ${UVARIANTS:+--variants $UVARIANTS} --trace --out "$OUT/update_speed.json" 2>&1 | grep -v "^$" ;;
+update_bound) tp() { local name=$1; shift; timeout 200 python3 benchmarks/throughput.py --env ant --skip-ceiling \
+    --breakdown --trace --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
+  for s in 1 5; do echo "UPDATE_BOUND s$s $(date +%T)"; tp "s$s" --algos hcrl crl --num-seeds "$s"; done
+  for prec in float32 tensorfloat32 bfloat16; do echo "UPDATE_BOUND $prec $(date +%T)"
+    JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl; done
+  for b in spring mjx; do timeout 60 python3 benchmarks/throughput.py --env ant --backend $b --num-envs 256 \
+    --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
     "default,cmdbuf,cmdbuf_min1,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6" \
     2>&1 | grep -v "^$" ;;
-side_by_side) ut=${UTREE:-.trees/issue21}; mkdir -p "$OUT/sbs"
+side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
   [ -f "$ut/hcrl.py" ] && [ -f .anchor/run_anchor.sh ] || { echo "side_by_side: no $ut/hcrl.py or .anchor"; exit 2; }
   # a tree's summaries name the checkout around it; its own commit, where written, goes beside them
   [ -f "$ut/COMMIT" ] && echo "tree $ut at $(cat "$ut/COMMIT")" | tee "$OUT/sbs/TREE_COMMIT"
-  for item in ${SBS:-anchor:spring hcrl:spring hcrl:spring:fused crl:spring anchor:mjx hcrl:mjx:fused crl:mjx hcrl:spring:fused:s5}; do
+  for item in ${SBS:-anchor:spring hcrl:spring crl:spring anchor:mjx hcrl:mjx crl:mjx hcrl:spring:s5}; do
     IFS=: read -r algo backend mods <<< "$item"; name=sbs_${item//:/_}
     if [ "$algo" = anchor ]; then
       echo "RUN $name $(date +%T)"
@@ -127,7 +130,7 @@ side_by_side) ut=${UTREE:-.trees/issue21}; mkdir -p "$OUT/sbs"
     else
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
-        fused) flags+=(--fused-encoders) ;; pallas) flags+=(--pallas-mlp) ;; s*) flags+=(--num-seeds "${m#s}") ;;
+        s*) flags+=(--num-seeds "${m#s}") ;;
         bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="--xla_gpu_autotune_level=0" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done
       HCRL=$ut/hcrl.py OUT=$OUT/sbs run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS

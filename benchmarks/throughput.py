@@ -8,7 +8,9 @@
     evaluations, (e) peak device memory: from a real `hcrl.main` run at the paper config.
 Also: --breakdown (collect / sample / updates of one training step, kernels per update),
 --updates-only VARIANTS (the update scan per variant of Args fields), --seeds-step N...
-(one training step per seed count), and the worker mode of benchmarks/sweep_envs.sh.
+(one training step per seed count), --trace (the breakdown's update scan under the profiler:
+the GPU's kernels per update and the time they keep it busy, `kernel_time`), and the worker
+mode of benchmarks/sweep_envs.sh.
 """
 
 import argparse
@@ -149,7 +151,7 @@ def replay_and_minibatches(env, args, tr, num_seeds=1):
     return ts, sample, sample(ts.buffer, seed_keys(1, num_seeds)), keys
 
 
-def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False):
+def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, trace=False):
     """Where one training step's time goes: collecting the unroll, sampling every minibatch,
     and the scan of updates (all stages), each jitted and timed on its own after a warm-up.
     With num_seeds > 1 each part runs over the seeds as hcrl.main batches them (vmap)."""
@@ -165,11 +167,72 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False):
            "updates_s": timed(updates, ts.params, ts.opt, b, keys),
            "training_step_s": timed(step, ts)}
     out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
-    ops = loop_body_ops(updates.lower(ts.params, ts.opt, b, keys).compile().as_text())
+    hlo = updates.lower(ts.params, ts.opt, b, keys).compile().as_text()
+    ops = loop_body_ops(hlo)
     out["kernels_per_update"] = sum(ops.values()) / unroll  # the loop body holds `unroll` updates
+    out["gemm_precision"] = gemm_precision(hlo)
     out["loop_body_ops"] = ops
     out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]  # over all seeds
+    if trace:
+        out["trace"] = kernel_time(traced_kernels(updates, ts.params, ts.opt, b, keys), tr.updates_per_step)
     return out
+
+
+def busy_ns(intervals):
+    """Length of the union of (start, duration) intervals: the time at least one kernel ran
+    (kernels of several streams may overlap; counting each would overstate the busy time)."""
+    total, end = 0.0, -float("inf")
+    for start, dur in sorted(intervals):
+        if start + dur > end:
+            total += start + dur - max(start, end)
+            end = start + dur
+    return total
+
+
+def kernel_time(events, n_updates, top=12):
+    """What an update scan's kernels did, from the profiler's GPU events (name, start_ns,
+    duration_ns) of one call: kernels and busy time per update, busy over the call's span (near
+    1: the kernels' own work bounds the update; well below: the gaps between them, launch
+    latency, do), and the kernels that took most time."""
+    if not events:
+        return {}
+    span = max(s + d for _, s, d in events) - min(s for _, s, _ in events)
+    busy = busy_ns([(s, d) for _, s, d in events])
+    by_name = collections.defaultdict(lambda: [0, 0.0])
+    for name, _, d in events:
+        by_name[name][0] += 1
+        by_name[name][1] += d
+    heavy = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:top]
+    return {"kernels_per_update": len(events) / n_updates, "busy_us_per_update": busy / n_updates / 1e3,
+            "span_us_per_update": span / n_updates / 1e3, "busy_fraction": busy / span if span else 1.0,
+            "mean_kernel_us": sum(d for _, _, d in events) / len(events) / 1e3,
+            "top_kernels": [{"name": n[:80], "count_per_update": c / n_updates, "us_per_update": t / n_updates / 1e3}
+                            for n, (c, t) in heavy]}
+
+
+def traced_kernels(f, *xs):
+    """The GPU kernels of one call of f (compiled and warm): (name, start_ns, duration_ns) of the
+    events on the device planes' stream lines (the "XLA Ops"/"XLA Modules" lines repeat them as
+    spans, so they are left out); empty on a CPU."""
+    import glob
+    import tempfile
+    jax.block_until_ready(f(*xs))
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d):
+            jax.block_until_ready(f(*xs))
+        paths = glob.glob(os.path.join(d, "**", "*.xplane.pb"), recursive=True)
+        data = jax.profiler.ProfileData.from_file(paths[0])
+    return [(e.name, e.start_ns, e.duration_ns) for plane in data.planes if plane.name.startswith("/device:GPU")
+            for line in plane.lines if line.name.startswith("Stream") for e in line.events]
+
+
+def gemm_precision(hlo_text):
+    """How the compiled program's matrix products are asked to run: counts of their operand
+    precisions and (where XLA names one) dot algorithms, as the optimised HLO writes them."""
+    found = collections.Counter(re.findall(r'operand_precision":\[([^\]]*)\]', hlo_text))
+    found.update("algorithm " + a for a in re.findall(r'algorithm[":= ]+"?(ALG_\w+)', hlo_text))
+    found.update("precision " + p for p in re.findall(r"operand_precision=\{([^}]*)\}", hlo_text))
+    return dict(found)
 
 
 TRIVIAL_OPS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
@@ -272,6 +335,8 @@ def main():
                    help="time one training step per seed count, seeds batched as hcrl.main batches them")
     p.add_argument("--updates-only", nargs="*", default=None, metavar="K=V[,K=V]",
                    help="time only the update scan, once per variant of Args fields ('' = as --set)")
+    p.add_argument("--trace", action="store_true",
+                   help="--breakdown: also profile one update scan (GPU kernels per update, busy time)")
     p.add_argument("--drop-metrics", action="store_true",
                    help="time --breakdown/--updates-only/--seeds-step without the training metrics, "
                         "as the figures before this option did (XLA drops unused outputs)")
@@ -283,7 +348,8 @@ def main():
     extra = {"backend": a.backend, **dict(parse_kv(kv) for kv in a.set)}  # --backend: ceiling and trainer
     result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
               "versions": hcrl.versions(), "ceiling": [], "train": [], "breakdown": [],
-              "xla_flags": os.environ.get("XLA_FLAGS", "")}
+              "xla_flags": os.environ.get("XLA_FLAGS", ""),
+              "matmul_precision": str(jax.config.jax_default_matmul_precision)}
 
     def add(kind, row, show=None):
         """Keep a figure, print it and write the JSON at once: a time-out keeps every figure so far."""
@@ -304,7 +370,7 @@ def main():
                 add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats))
     runs = [(algo, n) for algo in a.algos for n in a.num_envs]
     for algo, n in runs if a.breakdown else []:
-        add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics))
+        add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics, a.trace))
     variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
     for algo, n in runs if a.updates_only is not None else []:
         for row in updates_only(a.env, algo, n, extra, variants, a.drop_metrics):
@@ -323,6 +389,11 @@ def main():
               f"{r['sample_s'] * 1e3:.0f} ms, {r['updates_per_step']} updates {r['updates_s'] * 1e3:.0f} ms "
               f"({r['per_update_us']:.0f} us each, {r['kernels_per_update']:.0f} kernels), whole step {r['training_step_s'] * 1e3:.0f} ms "
               f"= {r['implied_sps']:,.0f} env steps/s")
+        if r.get("trace"):
+            t = r["trace"]
+            print(f"  traced: {t['kernels_per_update']:.0f} kernels, busy {t['busy_us_per_update']:.0f} of "
+                  f"{t['span_us_per_update']:.0f} us per update ({t['busy_fraction']:.0%}), mean kernel "
+                  f"{t['mean_kernel_us']:.2f} us; heaviest: {t['top_kernels'][0]['name']}")
     for r in result["train"]:
         print(f"{r['algo'] + ' x' + str(r['num_seeds']) + ' ' + r['env']:<28}{r['num_envs']:>9}{r['steady_sps']:>14,.0f}"
               f"{r['compile_s']:>11.1f}{r['wall_s']:>9.0f}{r['final_success']['mean']:>9.3f}  mem {r['peak_mem_gb']:.2f} GB")
