@@ -20,11 +20,12 @@
 #                   plan's length), alternating this tree and an older one (TREE, default .trees/0f5178a:
 #                   make it with `mkdir -p .trees/0f5178a && git archive 0f5178a hcrl.py envs.py | tar -x
 #                   -C .trees/0f5178a`, and carry .trees), REPS times each (default 2): spread.tar.gz
-#   STAGE=update_bound  #21: what bounds an update of this tree on ant (spring) at the paper config:
-#                   µs, kernels and profiled busy time per update (throughput.py --breakdown --trace)
-#                   of hcrl and crl at 1 and 5 seeds, then hcrl's one seed at each matmul precision
-#                   (JAX_DEFAULT_MATMUL_PRECISION), then the env-only ceiling on this card:
-#                   update_bound_{s1,s5,float32,tensorfloat32,bfloat16,ceiling_spring,ceiling_mjx}.json
+#   STAGE=update_bound  #21: what bounds an update of this tree on ant at the paper config: µs,
+#                   kernels, profiled busy time and compile time per part (throughput.py --breakdown
+#                   --trace) of hcrl and crl at 1 and 5 seeds (spring), hcrl on MJX with and without
+#                   XLA's GEMM autotuning, hcrl at matmul precisions float32 and bfloat16
+#                   (JAX_DEFAULT_MATMUL_PRECISION), then the env-only ceilings on this card:
+#                   update_bound_{s1,s5,mjx,mjx_noat,float32,bfloat16,ceiling_spring,ceiling_mjx}.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
 #                   §14d): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
@@ -104,10 +105,12 @@ spread) for rep in $(seq "${REPS:-2}"); do
     done
   done
   tar czf "$OUT/spread.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d spread_*) && rm -f "$OUT"/spread_* ;;
-update_bound) tp() { local name=$1; shift; timeout 200 python3 benchmarks/throughput.py --env ant --skip-ceiling \
+update_bound) tp() { local name=$1; shift; timeout 150 python3 benchmarks/throughput.py --env ant --skip-ceiling \
     --breakdown --trace --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
   for s in 1 5; do echo "UPDATE_BOUND s$s $(date +%T)"; tp "s$s" --algos hcrl crl --num-seeds "$s"; done
-  for prec in float32 tensorfloat32 bfloat16; do echo "UPDATE_BOUND $prec $(date +%T)"
+  echo "UPDATE_BOUND mjx $(date +%T)"; tp mjx --algos hcrl --backend mjx
+  echo "UPDATE_BOUND mjx_noat $(date +%T)"; XLA_FLAGS=--xla_gpu_autotune_level=0 tp mjx_noat --algos hcrl --backend mjx
+  for prec in float32 bfloat16; do echo "UPDATE_BOUND $prec $(date +%T)"
     JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl; done
   for b in spring mjx; do timeout 60 python3 benchmarks/throughput.py --env ant --backend $b --num-envs 256 \
     --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;

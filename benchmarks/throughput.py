@@ -158,16 +158,28 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, 
     env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
     ts, sample, b, keys = replay_and_minibatches(env, args, tr, num_seeds)
     unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
-    updates = over(update_scan(tr, unroll, drop_metrics), num_seeds)
-    step = over(one_step(tr, drop_metrics), num_seeds)
+    compile_s = {}
+
+    def compiled(name, f, *xs):
+        """f compiled for xs, its compile time kept under name (the parts' share of an epoch's;
+        the sampler is left out: replay_and_minibatches has compiled it already)."""
+        t0 = time.time()
+        c = f.lower(*xs).compile()
+        compile_s[name] = time.time() - t0
+        return c
+
+    k_sample = seed_keys(3, num_seeds)
+    collect = compiled("collect", over(lambda ts: tr.prefill(ts, 1), num_seeds), ts)
+    updates = compiled("updates", over(update_scan(tr, unroll, drop_metrics), num_seeds), ts.params, ts.opt, b, keys)
+    step = compiled("training_step", over(one_step(tr, drop_metrics), num_seeds), ts)
     out = {"env": env_name, "algo": algo, "num_envs": num_envs, "num_seeds": num_seeds, "drop_metrics": drop_metrics,
            "updates_per_step": tr.updates_per_step, "env_steps_per_step": num_seeds * num_envs * args.unroll_length,
-           "collect_s": timed(over(lambda ts: tr.prefill(ts, 1), num_seeds), ts),
-           "sample_s": timed(sample, ts.buffer, seed_keys(3, num_seeds)),
+           "collect_s": timed(collect, ts),
+           "sample_s": timed(sample, ts.buffer, k_sample),
            "updates_s": timed(updates, ts.params, ts.opt, b, keys),
-           "training_step_s": timed(step, ts)}
+           "training_step_s": timed(step, ts), "compile_s": compile_s}
     out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
-    hlo = updates.lower(ts.params, ts.opt, b, keys).compile().as_text()
+    hlo = updates.as_text()
     ops = loop_body_ops(hlo)
     out["kernels_per_update"] = sum(ops.values()) / unroll  # the loop body holds `unroll` updates
     out["gemm_precision"] = gemm_precision(hlo)
@@ -175,6 +187,9 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, 
     out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]  # over all seeds
     if trace:
         out["trace"] = kernel_time(traced_kernels(updates, ts.params, ts.opt, b, keys), tr.updates_per_step)
+        collect_events = traced_kernels(collect, ts)
+        out["trace_collect"] = {k: v for k, v in kernel_time(collect_events, args.unroll_length).items()
+                                if k != "top_kernels"}  # per env step of the unroll
     return out
 
 
@@ -388,7 +403,8 @@ def main():
         print(f"breakdown {r['algo']} {r['env']} x{r['num_envs']} x{r['num_seeds']} seeds: collect {r['collect_s'] * 1e3:.0f} ms, sample "
               f"{r['sample_s'] * 1e3:.0f} ms, {r['updates_per_step']} updates {r['updates_s'] * 1e3:.0f} ms "
               f"({r['per_update_us']:.0f} us each, {r['kernels_per_update']:.0f} kernels), whole step {r['training_step_s'] * 1e3:.0f} ms "
-              f"= {r['implied_sps']:,.0f} env steps/s")
+              f"= {r['implied_sps']:,.0f} env steps/s; compile (s) "
+              + ", ".join(f"{k} {v:.1f}" for k, v in r["compile_s"].items()))
         if r.get("trace"):
             t = r["trace"]
             print(f"  traced: {t['kernels_per_update']:.0f} kernels, busy {t['busy_us_per_update']:.0f} of "
