@@ -161,6 +161,10 @@ class Args:
     flat_adam: bool = True
     """each Adam works on its parameters raveled into one vector (optax.flatten): fewer, larger
     kernels per update, faster updates; the same maths up to float rounding (speed only)"""
+    energy_matmul: bool = False
+    """compute each logits matrix through one matrix product x y^T (and the rows' norms) instead of
+    the (B, B, D) array of differences (speed only; dot and cos: float rounding; norm and l2 round
+    differently where two representations nearly coincide, BENCHMARKS.md §18)"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -199,7 +203,7 @@ ALGO_DEFAULTS["sac_her"] = dict(ALGO_DEFAULTS["sac"], her_ratio=0.5)
 ALGO_DEFAULTS["td3_her"] = dict(ALGO_DEFAULTS["td3"], her_ratio=0.5)
 BASELINES = ("sac", "sac_her", "td3", "td3_her")
 CONTRASTIVE_FLAGS = ("ablation", "goal_sampling", "energy", "contrastive_loss", "logsumexp_penalty",
-                     "intermediate_dim", "repr_dim")
+                     "intermediate_dim", "repr_dim", "energy_matmul")
 
 
 def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
@@ -408,9 +412,31 @@ def pair_energy(kind: str, x, y):
     raise ValueError(f"--energy {kind!r}: choose norm, l2, dot or cos")
 
 
-def energy(kind: str, x, y):
-    """Logits L_ij = f(x_i, y_j) of shape (len(x), len(y)); positives on the diagonal."""
+def energy(kind: str, x, y, matmul: bool = False):
+    """Logits L_ij = f(x_i, y_j) of shape (len(x), len(y)); positives on the diagonal.
+    matmul (--energy-matmul, speed only): the same matrix through one product x y^T."""
+    if matmul:
+        return matmul_energy(kind, x, y)
     return pair_energy(kind, x[:, None, :], y[None, :, :])
+
+
+def matmul_energy(kind: str, x, y):
+    """energy() from x y^T and the rows' squared norms, ||x - y||^2 = ||x||^2 + ||y||^2 - 2 x.y,
+    instead of the (len(x), len(y), D) array of differences, which the forward and backward pass
+    each read in full. dot and cos are the same sums in another order; for norm and l2 the
+    expansion cancels where x_i is close to y_j, so it can round below zero (clamped) and differs
+    there by about float epsilon times ||x||^2 + ||y||^2 (BENCHMARKS.md §18)."""
+    xy = jnp.matmul(x, y.T, precision=jax.lax.Precision.HIGHEST)  # full float32: TF32 would lose the norms' digits
+    if kind == "dot":
+        return xy
+    if kind == "cos":
+        return xy / (jnp.linalg.norm(x, axis=-1)[:, None] * jnp.linalg.norm(y, axis=-1)[None, :] + 1e-6)
+    sq = jnp.maximum(jnp.sum(x**2, -1)[:, None] + jnp.sum(y**2, -1)[None, :] - 2 * xy, 0.0)
+    if kind == "l2":
+        return -sq
+    if kind == "norm":
+        return -jnp.sqrt(sq + 1e-6)
+    raise ValueError(f"--energy {kind!r}: choose norm, l2, dot or cos")
 
 
 def contrastive_loss(kind: str, logits):
@@ -468,11 +494,12 @@ class Contrast(NamedTuple):
     # rows -> the rows each anchor is contrasted with: the batch, or with --global-negatives every
     # device's batch (x stacked from `parts` blocks is gathered block by block, keeping their order)
     negatives: Callable = own_rows
+    matmul: bool = False  # --energy-matmul: each logits matrix through one product (speed only)
 
 
 def stage_objective(c: Contrast, x, y):
     """Logits L_ij = f(x_i, y_j) over the contrasted rows; the objective and its metrics."""
-    logits = energy(c.energy, c.negatives(x), c.negatives(y))
+    logits = energy(c.energy, c.negatives(x), c.negatives(y), c.matmul)
     return critic_objective(c.loss, c.penalty, logits), contrastive_metrics(logits)
 
 
@@ -528,7 +555,7 @@ def fixed_goal_stage2_loss(critic, nets: Nets, c: Contrast, b: Batch):
         z = jax.lax.stop_gradient(z)
     x = nets.phi1.apply(critic["phi1"], z)
     y = nets.phi2.apply(critic["phi2"], b.g_cmd)
-    logits = energy(c.energy, c.negatives(x, 2), c.negatives(y))  # [later; earlier] x goals
+    logits = energy(c.energy, c.negatives(x, 2), c.negatives(y), c.matmul)  # [later; earlier] x goals
     logits = logits.T  # rows: goals (the anchors); columns: their (s, a) candidates
     return critic_objective(c.loss, c.penalty, logits), contrastive_metrics(logits)
 
@@ -885,7 +912,7 @@ class Algorithm(NamedTuple):
 def contrast_of(args: Args, dev: Optional[Devices] = None) -> Contrast:
     dev = devices(args) if dev is None else dev
     return Contrast(args.energy, args.contrastive_loss, args.logsumexp_penalty, args.ablation,
-                    args.goal_sampling == "fixed", args.algo == "hcrl", dev.negatives)
+                    args.goal_sampling == "fixed", args.algo == "hcrl", dev.negatives, args.energy_matmul)
 
 
 def adams(args: Args, dev: Devices) -> Dict[str, Adam]:
