@@ -423,15 +423,19 @@ def energy(kind: str, x, y, matmul: bool = False):
 def matmul_energy(kind: str, x, y):
     """energy() from x y^T and the rows' squared norms, ||x - y||^2 = ||x||^2 + ||y||^2 - 2 x.y,
     instead of the (len(x), len(y), D) array of differences, which the forward and backward pass
-    each read in full. dot and cos are the same sums in another order; for norm and l2 the
-    expansion cancels where x_i is close to y_j, so it can round below zero (clamped) and differs
-    there by about float epsilon times ||x||^2 + ||y||^2 (BENCHMARKS.md §18)."""
+    each read in full. dot and cos are the same sums in another order. For norm and l2 the
+    expansion cancels where x_i is close to y_j, rounding by about float epsilon times
+    ||x||^2 + ||y||^2 (even below zero: clamped); the positives on the diagonal, the pairs meant
+    to be close, keep their exact distances (BENCHMARKS.md §18)."""
     xy = jnp.matmul(x, y.T, precision=jax.lax.Precision.HIGHEST)  # full float32: TF32 would lose the norms' digits
     if kind == "dot":
         return xy
     if kind == "cos":
         return xy / (jnp.linalg.norm(x, axis=-1)[:, None] * jnp.linalg.norm(y, axis=-1)[None, :] + 1e-6)
     sq = jnp.maximum(jnp.sum(x**2, -1)[:, None] + jnp.sum(y**2, -1)[None, :] - 2 * xy, 0.0)
+    n = min(len(x), len(y))
+    diagonal = jnp.pad(jnp.sum((x[:n] - y[:n]) ** 2, -1), (0, len(x) - n))
+    sq = jnp.where(jnp.eye(len(x), len(y), dtype=bool), diagonal[:, None], sq)
     if kind == "l2":
         return -sq
     if kind == "norm":

@@ -211,27 +211,33 @@ def test_norm_energy_is_max_on_identical_inputs(xy):
 @given(xy=vec_pairs, scale=st.sampled_from([0.1, 1.0, 10.0]))
 def test_matmul_energy_is_the_energy_and_its_gradient(xy, scale):
     """--energy-matmul's logits through x y^T equal energy()'s (B, M, D) differences, and so do
-    their gradients, for every energy; y holds a copy of x's first row, so a pair at distance 0
-    (where the expansion ||x||^2 + ||y||^2 - 2 x.y cancels, and without its clamp could go below
-    zero: a NaN in norm's square root) is among them. Tolerance: float32 cancellation, about
-    1e-7 (||x||^2 + ||y||^2), which norm's square root turns into up to its square root."""
+    their gradients, for every energy. y holds copies of x's first row, on the diagonal (a
+    positive, whose distance is computed exactly) and off it (where the expansion ||x||^2 +
+    ||y||^2 - 2 x.y cancels, and without its clamp could go below zero: a NaN in norm's square
+    root). Tolerance: float32 cancellation, about 1e-7 (||x||^2 + ||y||^2), which norm's square
+    root turns into up to its square root; the diagonal to float rounding."""
     x, y = (scale * v for v in xy)
-    y = np.concatenate([x[:1], y])
+    y = np.concatenate([x[:1], y, x[:1]])
     tol = 3 * np.sqrt(1e-7 * 2 * (x**2).sum(-1).max() + 1e-12)
     w = np.random.default_rng(len(x)).normal(size=(len(x), len(y))).astype(np.float32)
-    w[0, 0] = 0.0  # the coincident pair's weight: there norm's slope is 0/0 in either form
+    w[0, 0] = w[0, -1] = 0.0  # the coincident pairs' weights: there norm's slope is 0/0 in either form
     for k in ENERGIES:
         plain, fast_ = (np.asarray(hcrl.energy(k, x, y, m)) for m in (False, True))
         assert np.all(np.isfinite(fast_)), k
         np.testing.assert_allclose(fast_, plain, rtol=1e-4, atol=max(tol, 1e-5) if k == "norm" else 1e-4 * scale**2, err_msg=k)
+        np.testing.assert_allclose(np.diagonal(fast_), np.diagonal(plain), rtol=1e-5, atol=1e-6, err_msg=k)
         grads = [jax.grad(lambda x, y: jnp.sum(w * hcrl.energy(k, x, y, m)), (0, 1))(x, y) for m in (False, True)]
         for g_plain, g_fast in zip(*grads):
             np.testing.assert_allclose(g_fast, g_plain, rtol=2e-3, atol=2e-3 * max(scale, 1.0), err_msg=k)
-    # long vectors a hair apart: the expansion rounds some of their squared distances below zero
+    # long vectors a hair apart, off the diagonal: the expansion rounds some distances below zero
     near = 30 * np.random.default_rng(0).normal(size=(64, 16)).astype(np.float32)
-    apart = near + np.float32(1e-6)
+    apart = np.roll(near + np.float32(1e-6), 1, axis=0)
     assert np.all(np.isfinite(np.asarray(hcrl.energy("norm", near, apart, True))))
     assert np.all(np.asarray(hcrl.energy("l2", near, apart, True)) <= 0)
+    # the same on the diagonal, the positives: there the distances stay exact
+    for k in ("norm", "l2"):
+        np.testing.assert_allclose(np.diagonal(np.asarray(hcrl.energy(k, near, near + np.float32(1e-2), True))),
+                                   np.asarray(hcrl.pair_energy(k, near, near + np.float32(1e-2))), rtol=1e-5)
 
 
 # ---------------------------------------------------------------------------------------

@@ -22,10 +22,11 @@
 #                   -C .trees/0f5178a`, and carry .trees), REPS times each (default 2): spread.tar.gz
 #   STAGE=update_bound  #21: what bounds an update of this tree on ant at the paper config: µs,
 #                   kernels, profiled busy time and compile time per part (throughput.py --breakdown
-#                   --trace) of hcrl and crl at 1 and 5 seeds (spring), hcrl on MJX with and without
-#                   XLA's GEMM autotuning, hcrl at matmul precisions float32 and bfloat16
-#                   (JAX_DEFAULT_MATMUL_PRECISION), then the env-only ceilings on this card:
-#                   update_bound_{s1,s5,mjx,mjx_noat,float32,bfloat16,ceiling_spring,ceiling_mjx}.json
+#                   --trace) of hcrl and crl (spring) at 1 and 5 seeds, each also with
+#                   --energy-matmul; hcrl on MJX; hcrl at matmul precisions float32 and bfloat16
+#                   (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM autotuning; then
+#                   the env-only ceilings on this card, as far as 570 s go: update_bound_{s1,
+#                   s1_matmul,s5,s5_matmul,mjx,float32,bfloat16,mjx_noat,ceiling_spring,ceiling_mjx}.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
 #                   §14d): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
@@ -105,14 +106,21 @@ spread) for rep in $(seq "${REPS:-2}"); do
     done
   done
   tar czf "$OUT/spread.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d spread_*) && rm -f "$OUT"/spread_* ;;
-update_bound) tp() { local name=$1; shift; timeout 150 python3 benchmarks/throughput.py --env ant --skip-ceiling \
-    --breakdown --trace --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
-  for s in 1 5; do echo "UPDATE_BOUND s$s $(date +%T)"; tp "s$s" --algos hcrl crl --num-seeds "$s"; done
-  echo "UPDATE_BOUND mjx $(date +%T)"; tp mjx --algos hcrl --backend mjx
-  echo "UPDATE_BOUND mjx_noat $(date +%T)"; XLA_FLAGS=--xla_gpu_autotune_level=0 tp mjx_noat --algos hcrl --backend mjx
-  for prec in float32 bfloat16; do echo "UPDATE_BOUND $prec $(date +%T)"
-    JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl; done
-  for b in spring mjx; do timeout 60 python3 benchmarks/throughput.py --env ant --backend $b --num-envs 256 \
+update_bound) STAGE_START=$SECONDS
+  tp() { local name=$1 left=$((570 - SECONDS + STAGE_START)); shift
+    [ $left -gt 60 ] || { echo "update_bound $name: skipped, ${left}s left"; return; }
+    echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
+    timeout $((left < 170 ? left : 170)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
+      --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
+  tp s1 --algos hcrl crl
+  tp s1_matmul --algos hcrl crl --set energy_matmul=True
+  tp s5 --algos hcrl crl --num-seeds 5
+  tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True
+  tp mjx --algos hcrl --backend mjx
+  for prec in float32 bfloat16; do JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl; done
+  XLA_FLAGS=--xla_gpu_autotune_level=0 tp mjx_noat --algos hcrl --backend mjx
+  for b in spring mjx; do [ $((570 - SECONDS + STAGE_START)) -gt 40 ] || break
+    timeout 40 python3 benchmarks/throughput.py --env ant --backend $b --num-envs 256 \
     --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
