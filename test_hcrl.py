@@ -240,6 +240,22 @@ def test_matmul_energy_is_the_energy_and_its_gradient(xy, scale):
                                    np.asarray(hcrl.pair_energy(k, near, near + np.float32(1e-2))), rtol=1e-5)
 
 
+def test_energy_matmul_reaches_every_contrastive_stage(monkeypatch):
+    """--energy-matmul is read by each stage's logits (HCRL's two, --goal-sampling fixed's, CRL's
+    one) and by none without the flag: a spy on matmul_energy counts its calls."""
+    calls = []
+    spy = lambda kind, x, y, real=hcrl.matmul_energy: calls.append(kind) or real(kind, x, y)
+    monkeypatch.setattr(hcrl, "matmul_energy", spy)
+    for argv, stages in (((), 2), (("--goal-sampling", "fixed"), 2), (("--algo", "crl"), 1)):
+        for flag, expected in (((), 0), (("--energy-matmul",), stages)):
+            args, train, ts, b = nets_and_batch(argv + flag)
+            c = hcrl.contrast_of(args)
+            del calls[:]
+            for stage in hcrl.critic_stages(c):
+                stage.loss(ts.params["critic"], train.nets, c, b)
+            assert len(calls) == expected, (argv, flag)
+
+
 # ---------------------------------------------------------------------------------------
 # Gradient flow: stage 2 into psi1, the ablations, actor and stage 1 isolation
 # ---------------------------------------------------------------------------------------
