@@ -226,6 +226,7 @@ VARIANTS = {  # variant -> its flags; every hcrl.py default not named is the pap
     **{f"hcrl_dim{d}": ("--algo", "hcrl", "--intermediate-dim", str(d)) for d in (32, 64, 256)},
     "hcrl_tsne": ("--algo", "hcrl", "--save-model"),  # Figure 6: one seed, models kept
     "hcrl_fixed": ("--algo", "hcrl", "--goal-sampling", "fixed"),  # Sec. 4.2's commanded-goal stage 2
+    "hcrl_energy_matmul": ("--algo", "hcrl", "--energy-matmul"),  # a speed lever's learning check
 }
 ANT = ("ant", "ant_ball", "ant_u_maze", "ant_big_maze")
 REGIONS = ("ant_region", "ant_u_maze_room")  # goals that are not states (README, Environments)
@@ -248,6 +249,7 @@ def paper_table() -> Table:
     rows += [row(t, v) for t in PUSH_ARM for v in ("hcrl", "crl")]
     rows += [row(t, v) for t in PUSH_ARM for v in BASELINES]
     rows += [row(t, v) for t in REGIONS for v in ("hcrl", "crl", "hcrl_fixed")]
+    rows += [row("ant", "hcrl_energy_matmul")]  # last: run on purpose (ROWS=ant__hcrl_energy_matmul)
     figures = (
         Figure("fig4", "Figure 4: HCRL against CRL and the TD baselines",
                "HCRL converges faster and reaches a higher success rate than CRL, SAC, SAC+HER, TD3 and "
@@ -280,6 +282,11 @@ def paper_table() -> Table:
                (("hcrl", "HCRL (future)"), ("crl", "CRL"), ("hcrl_fixed", "HCRL (fixed)")),
                metrics=(("hindsight_no_goal", "the fraction of a training step's hindsight goals that name no "
                          "region (CRL's positives; HCRL's stage-2 goals)"),)),
+        Figure("levers", "A speed lever's learning check: HCRL with --energy-matmul (not a figure of the paper)",
+               "Computing each logits matrix through one product x y^T (--energy-matmul, BENCHMARKS.md §18), "
+               "which rounds near-coincident negatives differently, learns as the plain energy does: the same "
+               "success within the seeds' spread.", ("ant",),
+               (("hcrl", "HCRL"), ("hcrl_energy_matmul", "HCRL --energy-matmul"))),
     )
     earlier = tuple(
         Earlier("fig4", "ant", f"{label}, 3 seeds, not the 5 of this row (BENCHMARKS.md §9)",
