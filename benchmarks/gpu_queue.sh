@@ -25,7 +25,7 @@
 #                   --trace) of hcrl and crl (spring) at 1 and 5 seeds, each also with
 #                   --energy-matmul; hcrl on MJX; hcrl at matmul precisions float32 and bfloat16
 #                   (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM autotuning; then
-#                   the env-only ceilings on this card, as far as 570 s go: update_bound_{s1,
+#                   the env-only ceilings on this card, as far as UB_SECONDS (570) go: update_bound_{s1,
 #                   s1_matmul,s5,s5_matmul,mjx,float32,bfloat16,mjx_noat,ceiling_spring,ceiling_mjx}.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
@@ -106,8 +106,8 @@ spread) for rep in $(seq "${REPS:-2}"); do
     done
   done
   tar czf "$OUT/spread.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d spread_*) && rm -f "$OUT"/spread_* ;;
-update_bound) STAGE_START=$SECONDS
-  tp() { local name=$1 left=$((570 - SECONDS + STAGE_START)); shift
+update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
+  tp() { local name=$1 left=$((ub - SECONDS + STAGE_START)); shift
     [ $left -gt 60 ] || { echo "update_bound $name: skipped, ${left}s left"; return; }
     echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
     timeout $((left < 170 ? left : 170)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
@@ -119,7 +119,7 @@ update_bound) STAGE_START=$SECONDS
   tp mjx --algos hcrl --backend mjx
   for prec in float32 bfloat16; do JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl; done
   XLA_FLAGS=--xla_gpu_autotune_level=0 tp mjx_noat --algos hcrl --backend mjx
-  for b in spring mjx; do [ $((570 - SECONDS + STAGE_START)) -gt 40 ] || break
+  for b in spring mjx; do [ $((ub - SECONDS + STAGE_START)) -gt 40 ] || break
     timeout 40 python3 benchmarks/throughput.py --env ant --backend $b --num-envs 256 \
     --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
