@@ -22,11 +22,12 @@
 #                   -C .trees/0f5178a`, and carry .trees), REPS times each (default 2): spread.tar.gz
 #   STAGE=update_bound  #21: what bounds an update of this tree on ant at the paper config: µs,
 #                   kernels, profiled busy time and compile time per part (throughput.py --breakdown
-#                   --trace) of hcrl and crl (spring) at 1 and 5 seeds, each also with
-#                   --energy-matmul; hcrl on MJX; hcrl at matmul precisions float32 and bfloat16
-#                   (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM autotuning; then
-#                   the env-only ceilings on this card, as far as UB_SECONDS (570) go: update_bound_{s1,
-#                   s1_matmul,s5,s5_matmul,mjx,float32,bfloat16,mjx_noat,ceiling_spring,ceiling_mjx}.json
+#                   --trace), in this order, as far as UB_SECONDS (570) go: hcrl and crl (spring, one
+#                   seed); hcrl with --energy-matmul; hcrl at 5 seeds, without and with it; hcrl on
+#                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
+#                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
+#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,s5,
+#                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
 #                   §14d): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
@@ -110,13 +111,15 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp() { local name=$1 left=$((ub - SECONDS + STAGE_START)); shift
     [ $left -gt 60 ] || { echo "update_bound $name: skipped, ${left}s left"; return; }
     echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
-    timeout $((left < 170 ? left : 170)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
+    timeout $((left < 200 ? left : 200)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
       --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
   tp s1 --algos hcrl crl
-  tp s1_matmul --algos hcrl crl --set energy_matmul=True
-  tp s5 --algos hcrl crl --num-seeds 5
+  tp s1_matmul --algos hcrl --set energy_matmul=True
+  tp s5 --algos hcrl --num-seeds 5
   tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True
   tp mjx --algos hcrl --backend mjx
+  tp s5_crl --algos crl --num-seeds 5
+  tp s1_matmul_crl --algos crl --set energy_matmul=True
   for prec in float32 bfloat16; do JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl; done
   XLA_FLAGS=--xla_gpu_autotune_level=0 tp mjx_noat --algos hcrl --backend mjx
   for b in spring mjx; do [ $((ub - SECONDS + STAGE_START)) -gt 40 ] || break
