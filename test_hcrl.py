@@ -975,8 +975,8 @@ def test_env_profile_reads_loops_from_hlo():
 @given(ivs=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 300)), min_size=1, max_size=12))
 def test_kernel_time_counts_busy_time_once(ivs):
     """throughput.py's profile summary: the busy time is the union of the kernels' intervals, so it
-    lies between the longest kernel and their sum, equals the sum where none overlap, and is the
-    span where the kernels leave no gap; kernels per update are the events over the updates."""
+    lies between the longest kernel and their sum and equals the sum where kernels run back to
+    back; kernels per update are the events over the updates, and every event is in its name's count."""
     tp = benchmark("throughput")
     busy = tp.busy_ns(ivs)
     assert max(d for _, d in ivs) <= busy <= sum(d for _, d in ivs)
