@@ -187,9 +187,9 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, 
     out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]  # over all seeds
     if trace:
         out["trace"] = kernel_time(traced_kernels(updates, ts.params, ts.opt, b, keys), tr.updates_per_step)
-        collect_events = traced_kernels(collect, ts)
-        out["trace_collect"] = {k: v for k, v in kernel_time(collect_events, args.unroll_length).items()
-                                if k != "top_kernels"}  # per env step of the unroll
+        per_step = kernel_time(traced_kernels(collect, ts), args.unroll_length)  # the unroll's env steps
+        out["trace_collect"] = {k.replace("per_update", "per_env_step"): v for k, v in per_step.items()
+                                if k != "top_kernels"}
     return out
 
 
@@ -226,12 +226,12 @@ def kernel_time(events, n_updates, top=12):
 
 
 def traced_kernels(f, *xs):
-    """The GPU kernels of one call of f (compiled and warm): (name, start_ns, duration_ns) of the
-    events on the device planes' stream lines (the "XLA Ops"/"XLA Modules" lines repeat them as
-    spans, so they are left out); empty on a CPU."""
+    """The GPU kernels of one call of f, compiled and already called (so the trace holds no
+    compile or first-call work): (name, start_ns, duration_ns) of the events on the device planes'
+    stream lines (the "XLA Ops"/"XLA Modules" lines repeat them as spans, so they are left out);
+    empty on a CPU."""
     import glob
     import tempfile
-    jax.block_until_ready(f(*xs))
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d):
             jax.block_until_ready(f(*xs))
