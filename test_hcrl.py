@@ -25,10 +25,11 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
 # The suite compiles hundreds of tiny programs and runs each for milliseconds, so LLVM's
 # optimisation of the machine code is time spent for nothing: it is off (the numbers do not depend
-# on it; no fast-math either way). The env probes' physics runs long enough to need it, and asks
-# for XLA's default level again per compile (ENV_PROBE_OPTIONS).
+# on it; no fast-math either way). The env probes' physics and the learning tests run long enough
+# to need it, and ask for XLA's default level again per compile (XLA_DEFAULT_LEVEL).
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
+XLA_DEFAULT_LEVEL = {"xla_backend_optimization_level": 3}
 # The older CPU fusion emitters for every program of the suite, as hcrl.jitted asks for its own
 # programs on a CPU (hcrl.cpu_compiler_options): so a test that compares a run with a direct call
 # compares programs built alike, and the suite's compiles take less time (BENCHMARKS.md §16).
@@ -727,7 +728,6 @@ def test_sampled_offsets_follow_gamma_k():
 # ---------------------------------------------------------------------------------------
 # Env invariants, for every registered task (one compiled probe per task)
 # ---------------------------------------------------------------------------------------
-ENV_PROBE_OPTIONS = {"xla_backend_optimization_level": 3}  # XLA's default, which the suite turns off
 
 
 def env_probe(name):
@@ -768,17 +768,18 @@ def env_probe(name):
         on, off = (jax.tree.map(lambda x: x[sl], moved) for sl in (slice(0, n), slice(n, 2 * n)))
         return s0, obs, on, off
 
-    return env, jax.jit(f).lower(jax.random.PRNGKey(0)).compile(compiler_options=ENV_PROBE_OPTIONS)
+    return env, jax.jit(f).lower(jax.random.PRNGKey(0)).compile(compiler_options=XLA_DEFAULT_LEVEL)
 
 
 
 # The default suite probes one or more tasks of every family; the heavier members of the arm,
 # pusher and humanoid-maze families (70-150 s of CPU compile each), the largest ant maze and
-# ant-ball maze (u_maze and big_maze stay), and ant_region_embed (ant_region's physics with
-# other codes, which the region tests check without physics) run with HCRL_ALL_ENVS=1.
+# ant-ball maze (u_maze and big_maze stay), and ant_region_embed and ant_u_maze_room (the physics
+# of ant_region and ant_u_maze with other goal codes, which the region tests check without physics)
+# run with HCRL_ALL_ENVS=1.
 HEAVY = {"arm_push_easy", "arm_push_hard", "arm_binpick_easy", "arm_binpick_hard", "arm_grasp", "pusher_hard",
          "pusher_reacher", "pusher2", "humanoid_u_maze", "humanoid_big_maze", "humanoid_hardest_maze",
-         "ant_hardest_maze", "ant_ball_big_maze", "ant_region_embed"}
+         "ant_hardest_maze", "ant_ball_big_maze", "ant_region_embed", "ant_u_maze_room"}
 
 
 @pytest.mark.parametrize("name", sorted(envs.REGISTRY))
@@ -920,7 +921,7 @@ def _fixed_action_rollout(env, steps=20, n=2):
             return s, (s.obs, s.pipeline_state._impl.contact.dist)
         s, (obs, dist) = jax.lax.scan(one, jax.vmap(env.reset)(keys), actions)
         return obs, s.pipeline_state, dist
-    return jax.jit(f).lower(keys, actions).compile(compiler_options=ENV_PROBE_OPTIONS)(keys, actions)
+    return jax.jit(f).lower(keys, actions).compile(compiler_options=XLA_DEFAULT_LEVEL)(keys, actions)
 
 
 def test_prune_contacts_keeps_arm_push_easy_rollout():
@@ -1002,7 +1003,7 @@ def test_env_profile_probe_steps_as_the_task(backend):
     env_profile = benchmark("env_profile")
     env = envs.make_env("pusher_easy", backend=backend)
     run, keys, actions = env_profile.probe_program(env, 2, 4)
-    compiled = lambda f: f.lower(keys, actions).compile(compiler_options=ENV_PROBE_OPTIONS)
+    compiled = lambda f: f.lower(keys, actions).compile(compiler_options=XLA_DEFAULT_LEVEL)
     obs, stats, _, final = compiled(run)(keys, actions)
     iters = np.asarray(stats["solver_iterations"])
     limit = env.sys.opt.iterations if backend == "mjx" else env.sys.solver_iterations
@@ -1474,7 +1475,17 @@ def test_cli_entry_point_reports_errors(tmp_path):
     assert out.returncode == 2 and "--batch-size 5 must divide" in out.stderr
 
 
-def test_point_mass_learns(tmp_path):
+@pytest.fixture
+def optimised(monkeypatch):
+    """hcrl's programs compiled at XLA's default backend level, which a user's run gets, instead
+    of the suite's 0: a learning test runs its programs for tens of thousands of steps, where
+    unoptimised code costs more than the optimisation (SAC+HER's run: 167 s at level 0, 75 s at
+    3, BENCHMARKS.md §13). Only the machine code changes: same HLO, no fast-math either way."""
+    options = hcrl.cpu_compiler_options()
+    monkeypatch.setattr(hcrl, "cpu_compiler_options", lambda: {**(options or {}), **XLA_DEFAULT_LEVEL})
+
+
+def test_point_mass_learns(tmp_path, optimised):
     """HCRL reaches a clear success rate on the analytic point mass in ~50k env steps."""
     summary = hcrl.main(parse(["--env", "point_mass", "--num-envs", "16", "--batch-size", "49",
                                "--total-env-steps", "50000", "--num-evals", "4", "--num-eval-envs", "64",
@@ -1896,7 +1907,7 @@ def test_target_networks_move_by_tau(algo):
         carry = (new, opt)
 
 
-def test_point_mass_learns_sac_her(tmp_path):
+def test_point_mass_learns_sac_her(tmp_path, optimised):
     """SAC+HER (JaxGCRL defaults but a short unroll: 0.5 updates per env step) reaches a clear
     success rate on the point mass in 32k env steps (0.98 with seeds 1 and 2 when written; ~45 s)."""
     summary = hcrl.main(parse(["--env", "point_mass", "--algo", "sac_her", "--num-envs", "16", "--batch-size", "49",
