@@ -25,8 +25,9 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
 # The suite compiles hundreds of tiny programs and runs each for milliseconds, so LLVM's
 # optimisation of the machine code is time spent for nothing: it is off (the numbers do not depend
-# on it; no fast-math either way). The env probes' physics and the learning tests run long enough
-# to need it, and ask for XLA's default level again per compile (XLA_DEFAULT_LEVEL).
+# on it; no fast-math either way). The env probes too, under the older CPU emitters below
+# (PROBE_OPTIONS). The learning tests run long enough to need it, and ask for XLA's default level
+# again (XLA_DEFAULT_LEVEL).
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
 XLA_DEFAULT_LEVEL = {"xla_backend_optimization_level": 3}
@@ -47,6 +48,9 @@ def xla_knows(flag: str) -> bool:
 
 if "xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"] and xla_knows(OLDER_EMITTERS_FLAG):
     os.environ["XLA_FLAGS"] += " " + OLDER_EMITTERS_FLAG
+# the env probes at the suite's level 0 where it has the older emitters (BENCHMARKS.md §13a); the
+# fusion emitters' MJX code was timed at XLA's default level only
+PROBE_OPTIONS = None if OLDER_EMITTERS_FLAG in os.environ["XLA_FLAGS"] else XLA_DEFAULT_LEVEL
 
 import flax  # noqa: E402
 import jax  # noqa: E402
@@ -768,8 +772,7 @@ def env_probe(name):
         on, off = (jax.tree.map(lambda x: x[sl], moved) for sl in (slice(0, n), slice(n, 2 * n)))
         return s0, obs, on, off
 
-    return env, jax.jit(f).lower(jax.random.PRNGKey(0)).compile(compiler_options=XLA_DEFAULT_LEVEL)
-
+    return env, jax.jit(f).lower(jax.random.PRNGKey(0)).compile(compiler_options=PROBE_OPTIONS)
 
 
 # The default suite probes one or more tasks of every family; the heavier members of the arm,
@@ -911,7 +914,7 @@ def test_arm_fingers_cannot_touch_within_their_limits():
 
 def _fixed_action_rollout(env, steps=20, n=2):
     """obs of every step, the final physics state and every step's contact distances, from
-    fixed reset keys under fixed uniform actions (compiled at XLA's default level, as env_probe)."""
+    fixed reset keys under fixed uniform actions (compiled at XLA's default level: 20 MJX steps)."""
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, n, env.action_size), minval=-1, maxval=1)
 
