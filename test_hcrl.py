@@ -1483,7 +1483,7 @@ def optimised(monkeypatch):
     """hcrl's programs compiled at XLA's default backend level, which a user's run gets, instead
     of the suite's 0: a learning test runs its programs for tens of thousands of steps, where
     unoptimised code costs more than the optimisation (SAC+HER's run: 167 s at level 0, 75 s at
-    3, BENCHMARKS.md §13). Only the machine code changes: same HLO, no fast-math either way."""
+    3, BENCHMARKS.md §13a). Only the machine code changes: same HLO, no fast-math either way."""
     options = hcrl.cpu_compiler_options()
     monkeypatch.setattr(hcrl, "cpu_compiler_options", lambda: {**(options or {}), **XLA_DEFAULT_LEVEL})
 
