@@ -187,9 +187,8 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, 
     out["implied_sps"] = out["env_steps_per_step"] / out["training_step_s"]  # over all seeds
     if trace:
         out["trace"] = kernel_time(traced_kernels(updates, ts.params, ts.opt, b, keys), tr.updates_per_step)
-        per_step = kernel_time(traced_kernels(collect, ts), args.unroll_length)  # the unroll's env steps
-        out["trace_collect"] = {k.replace("per_update", "per_env_step"): v for k, v in per_step.items()
-                                if k != "top_kernels"}
+        per_step = kernel_time(traced_kernels(collect, ts), args.unroll_length, per="env_step")
+        out["trace_collect"] = {k: v for k, v in per_step.items() if k != "top_kernels"}
     return out
 
 
@@ -204,11 +203,12 @@ def busy_ns(intervals):
     return total
 
 
-def kernel_time(events, n_updates, top=12):
+def kernel_time(events, n_updates, top=12, per="update"):
     """What an update scan's kernels did, from the profiler's GPU events (name, start_ns,
     duration_ns) of one call: kernels and busy time per update, busy over the call's span (near
     1: the kernels' own work bounds the update; well below: the gaps between them, launch
-    latency, do), and the kernels that took most time."""
+    latency, do), and the kernels that took most time. per names the unit that n_updates
+    counts in the keys (a collect's: "env_step")."""
     if not events:
         return {}
     span = max(s + d for _, s, d in events) - min(s for _, s, _ in events)
@@ -218,10 +218,10 @@ def kernel_time(events, n_updates, top=12):
         by_name[name][0] += 1
         by_name[name][1] += d
     heavy = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:top]
-    return {"kernels_per_update": len(events) / n_updates, "busy_us_per_update": busy / n_updates / 1e3,
-            "span_us_per_update": span / n_updates / 1e3, "busy_fraction": busy / span if span else 1.0,
+    return {f"kernels_per_{per}": len(events) / n_updates, f"busy_us_per_{per}": busy / n_updates / 1e3,
+            f"span_us_per_{per}": span / n_updates / 1e3, "busy_fraction": busy / span if span else 1.0,
             "mean_kernel_us": sum(d for _, _, d in events) / len(events) / 1e3,
-            "top_kernels": [{"name": n[:80], "count_per_update": c / n_updates, "us_per_update": t / n_updates / 1e3}
+            "top_kernels": [{"name": n[:80], f"count_per_{per}": c / n_updates, f"us_per_{per}": t / n_updates / 1e3}
                             for n, (c, t) in heavy]}
 
 
