@@ -2015,13 +2015,14 @@ def never_touching(name: str) -> Tuple[Tuple[str, str], ...]:
     return _task_class(name).never_touching
 
 
-def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False) -> GoalEnv:
+def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False,
+             substeps: int | None = None) -> GoalEnv:
     """Build a registered task; unknown names fail with the list of valid ones. backend "auto"
     is the task's `default_backend`. prune_contacts: build the model without the task's
     `never_touching` pairs: fewer contacts for the collision and the solver, and the same motion
     while the joints keep within their limits, to float32 rounding (fewer constraint rows change
     the length of MJX's sums, so the trajectory is not bit-identical); a task without such
-    pairs refuses it."""
+    pairs refuses it. substeps: `split_agent_step` (None: the task's own split)."""
     if name not in REGISTRY:
         raise ValueError(f"--env {name!r} is unknown; valid names: {', '.join(sorted(REGISTRY))}")
     options = {}
@@ -2033,6 +2034,27 @@ def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False) -> Go
         options["prune_contacts"] = True
     env = REGISTRY[name](backend=default_backend(name) if backend == AUTO else backend, **options)
     env.name = name
+    return env if substeps is None else split_agent_step(env, substeps)
+
+
+def split_agent_step(env: GoalEnv, substeps: int) -> GoalEnv:
+    """The same agent step (dt = timestep x n_frames, so the same actions per second of motion and
+    the same episode in seconds) integrated in `substeps` physics steps of dt / substeps.
+
+    This changes the physics: fewer, longer steps integrate the same equations less accurately
+    and let contacts penetrate deeper (MuJoCo advises a timestep of at most half a contact's
+    time constant, 0.02 s by default), so a split other than the task's own is a speed lever whose
+    trajectories and learning must be measured before use (BENCHMARKS.md §14e). An env step's
+    physics time is nearly all substeps, so its cost scales about as `substeps / n_frames`."""
+    if not isinstance(env, PipelineEnv):
+        raise ValueError(f"--substeps: {env.name} is analytic (no physics substeps to split)")
+    if substeps < 1:
+        raise ValueError(f"--substeps {substeps}: at least 1 physics step per agent step")
+    if substeps == env._n_frames:
+        return env
+    # a float stays a float, an array keeps its dtype
+    env.sys = env.sys.tree_replace({"opt.timestep": env.sys.opt.timestep * env._n_frames / substeps})
+    env._n_frames = substeps  # what PipelineEnv.pipeline_step scans over
     return env
 # ---------------------------------------------------------------------------------------
 # Rendering: frames of a rollout with MuJoCo's renderer (headless, through EGL or OSMesa)

@@ -97,6 +97,10 @@ class Args:
     the ant, simple-maze and humanoid families, generalized for reacher and the pushers, MJX for
     ant_push, cheetah and the arms). MuJoCo's own physics (mjx) is offered too; on it the ant
     falls out of its health range early and learns nothing in 10M steps (README)"""
+    substeps: Optional[int] = None
+    """physics steps per agent step; default: the task's own (the arms: 25 of 0.002 s). Another
+    number keeps the agent's dt and splits it evenly: faster at fewer, but a different physics
+    (envs.split_agent_step; BENCHMARKS.md §14e has what it changes)"""
     num_envs: int = 256
     """parallel training environments"""
     episode_length: Optional[int] = None
@@ -1651,6 +1655,12 @@ def git_state(folder: str, sources=("hcrl.py", "envs.py")) -> Dict[str, Any]:
 HEADLINE = "sampled_success_rate"
 
 
+def physics_split(env) -> str:
+    """" (25 x 0.002 s)": the physics steps of one agent step (--substeps), where the task has them."""
+    n = getattr(env, "_n_frames", None)
+    return "" if n is None else f" ({n} x {float(env.sys.opt.timestep):.4g} s)"
+
+
 def fmt_success(res: Dict[str, np.ndarray]) -> str:
     """Both evaluations' success rates, mean (± std over seeds when there are several)."""
     def one(v):
@@ -2016,7 +2026,7 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
     ck = read_checkpoint(newest_checkpoint(args.resume)) if args.resume else None
     if ck is not None:
         args = resumed_flags(args, ck)
-    env = envs_lib.make_env(args.env, backend=args.backend)
+    env = envs_lib.make_env(args.env, backend=args.backend, substeps=args.substeps)
     flags = args  # as given, before validate fills and resolves them: what a resume compares with
     args = validate(args, env)
     plan = run_plan(args)
@@ -2048,7 +2058,7 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
     os.makedirs(run_dir, exist_ok=True)
     print(f"{what}: {plan['total_env_steps']:,} env steps "
           f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
-          f"{args.num_seeds} seed(s), {args.backend} physics, energy {args.energy}, "
+          f"{args.num_seeds} seed(s), {args.backend} physics{physics_split(env)}, energy {args.energy}, "
           f"{args.num_devices} x {jax.devices()[0].device_kind}", flush=True)
     if ck is None:
         ts = fns[0](k_train)

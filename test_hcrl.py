@@ -892,6 +892,60 @@ def test_prune_contacts_drops_only_the_never_touching_pairs():
             envs.make_env(name, prune_contacts=True)
 
 
+def test_split_agent_step_keeps_the_agent_step_and_the_rest_of_the_model():
+    """--substeps N on every task: the same agent dt in N physics steps of dt / N, every other
+    field of the model as the task's own, and the task's own N the task itself; an analytic task
+    and N < 1 are refused, each naming the flag."""
+    rng = np.random.default_rng(0)
+    for name in sorted(envs.REGISTRY):
+        own = envs.make_env(name)
+        if not hasattr(own, "_n_frames"):
+            with pytest.raises(ValueError, match="--substeps: point_mass is analytic"):
+                envs.make_env(name, substeps=2)
+            continue
+        n = int(rng.choice([k for k in range(1, 51) if k != own._n_frames]))
+        split = envs.make_env(name, substeps=n)
+        dt, split_dt, timestep = (float(x) for x in (own.dt, split.dt, split.sys.opt.timestep))
+        assert split._n_frames == n and split_dt == pytest.approx(dt, rel=1e-6), name  # float32 timesteps
+        assert timestep == pytest.approx(dt / n, rel=1e-6), name
+        a, b = (jax.tree_util.tree_flatten_with_path(e.sys)[0] for e in (own, split))
+        assert [p for p, _ in a] == [p for p, _ in b]
+        for (path, x), (_, y) in zip(a, b):
+            if jax.tree_util.keystr(path) != ".opt.timestep":
+                np.testing.assert_array_equal(x, y, err_msg=f"{name}{jax.tree_util.keystr(path)}")
+        same = envs.make_env(name, substeps=own._n_frames)
+        assert (same._n_frames, same.sys.opt.timestep) == (own._n_frames, own.sys.opt.timestep)
+    with pytest.raises(ValueError, match="--substeps 0: at least 1"):
+        envs.make_env("reacher", substeps=0)
+    with pytest.raises(ValueError, match="--substeps: point_mass is analytic"):  # before any folder is made
+        hcrl.main(parse([*TINY, "--substeps", "2", "--logdir", "/nonexistent/substeps"]))
+
+
+def _scan_lengths(jaxpr) -> list:
+    """The length of every scan in a jaxpr, nested ones included."""
+    out = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "scan":
+            out.append(eqn.params["length"])
+        for v in eqn.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    out += _scan_lengths(inner)
+    return out
+
+
+def test_split_agent_step_is_what_the_env_step_integrates():
+    """The env step advances the physics by its pipeline's step scanned over the split's N (the
+    brax contract split_agent_step relies on: PipelineEnv.pipeline_step reads _n_frames), traced
+    only, no compile."""
+    for n in (3, 7):
+        env = envs.make_env("reacher", substeps=n)
+        state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+        lengths = _scan_lengths(jax.make_jaxpr(env.step)(state, jnp.zeros(env.action_size)).jaxpr)
+        assert lengths.count(n) == 1 and 2 not in lengths, lengths  # 2: reacher's own split
+
+
 def test_arm_fingers_cannot_touch_within_their_limits():
     """The claim behind the arm's never_touching pair: the finger boxes are 2 * slide + 1 mm
     apart in any arm pose, so at the slides' lower limit 0 they still do not touch."""

@@ -29,7 +29,9 @@ since XLA reads XLA_FLAGS once at start:
   graphs of any length); prune (the task's `never_touching` contact pairs dropped,
   `envs.make_env(..., prune_contacts=True)`); set:K=V;K=V (sys fields replaced, e.g.
   set:opt.iterations=4;opt.ls_iterations=8: the physics stays the same only while no env
-  needs more). A variant that cannot apply (GPU flags on a CPU, a solver field the backend does
+  needs more); substeps:N (the agent step in N physics steps of the same total, hcrl.py's
+  --substeps: another physics, whose deviation and deepest contact penetration the row gives).
+  A variant that cannot apply (GPU flags on a CPU, a solver field the backend does
   not read, nothing to prune) is skipped with the reason in its line.
 Each variant's rollout is compared with the default's: the max |difference| of every observation
 and of the final physics state. --check-same runs only that (20 steps) and skips timing.
@@ -72,6 +74,7 @@ class Variant:
     gpu_only: bool = False
     prune_contacts: bool = False
     settings: Tuple[Tuple[str, object], ...] = ()  # sys fields replaced (changes the physics)
+    substeps: int = 0  # envs.split_agent_step (changes the physics); 0: the task's own
 
 
 # "+TYPE" adds a command type to XLA's default list (FUSION, CUBLAS, CUBLASLT, CUSTOM_CALL,
@@ -100,7 +103,11 @@ def parse_variant(name: str) -> Variant:
             except ValueError:
                 raise ValueError(f"--variants {name!r}: {k} needs a number, got {v!r}") from None
         return Variant(name, settings=tuple(settings))
-    raise ValueError(f"--variants {name!r}: one of {', '.join(VARIANTS)} or set:FIELD=VALUE;...")
+    if name.startswith("substeps:"):
+        if not name[9:].isdigit() or int(name[9:]) < 1:
+            raise ValueError(f"--variants {name!r}: substeps:N needs a whole number N >= 1")
+        return Variant(name, substeps=int(name[9:]))
+    raise ValueError(f"--variants {name!r}: one of {', '.join(VARIANTS)}, set:FIELD=VALUE;... or substeps:N")
 
 
 # ---------------------------------------------------------------------------------------
@@ -502,7 +509,8 @@ def probe_program(env, num_envs: int, steps: int, seed: int = 0):
 # ---------------------------------------------------------------------------------------
 def build_env(task: str, backend: str, variant: Variant):
     import envs
-    env = envs.make_env(task, backend=backend, prune_contacts=variant.prune_contacts)
+    env = envs.make_env(task, backend=backend, prune_contacts=variant.prune_contacts,
+                        substeps=variant.substeps or None)
     if variant.settings:
         env.sys = env.sys.tree_replace(dict(variant.settings))  # what PipelineEnv steps
     return env
@@ -565,7 +573,9 @@ def worker(spec: Dict) -> None:
                                       "its fixed maximum whatever they are (a scan whose steps are selects under vmap)")
         row["solver_used"]["probe_force_max_error"] = float(stats["force_error"].max())
     act_ = stats["active"]  # (steps, N, n_frames)
-    row["contacts_active"] = {"per_substep_per_env": _summary(act_), "substeps_with_any": float((act_ > 0).mean())}
+    row["contacts_active"] = {"per_substep_per_env": _summary(act_), "substeps_with_any": float((act_ > 0).mean()),
+                              # what longer substeps let contacts do (negative distance: overlap)
+                              "deepest_penetration": max(0.0, -float(stats["dist_min"].min(initial=np.inf)))}
     row["contacts"]["pairs"] = pair_report(env, stats, np.asarray(q0), spec["reach_samples"])
     leaves = {f"state{jax.tree_util.keystr(path)}": np.asarray(x)
               for path, x in jax.tree_util.tree_leaves_with_path(final)}
@@ -646,7 +656,8 @@ def compare(default_npz: str, variant_npz: str) -> Dict:
     """Max |difference| of the observations and of every final physics leaf of equal shape
     (a pruned model has fewer contacts, so its contact leaves are listed as not compared)."""
     a, b = np.load(default_npz), np.load(variant_npz)
-    obs = float(np.max(np.abs(a["obs"].astype(np.float64) - b["obs"])))
+    per_step = np.abs(a["obs"].astype(np.float64) - b["obs"]).max(axis=(1, 2))  # (steps,)
+    obs = float(per_step.max())
     worst, worst_leaf, skipped = 0.0, "", []
     for k in a.files:
         if not k.startswith("state") or not np.issubdtype(a[k].dtype, np.number):
@@ -657,7 +668,9 @@ def compare(default_npz: str, variant_npz: str) -> Dict:
         d = float(np.max(np.abs(a[k].astype(np.float64) - b[k]))) if a[k].size else 0.0
         if d > worst:
             worst, worst_leaf = d, k[5:]
-    return {"obs_max_abs_diff": obs, "state_max_abs_diff": worst, "state_worst_leaf": worst_leaf,
+    marks = [k for k in (1, 2, 5, 10, 20, 50, 100) if k <= len(per_step)]
+    return {"obs_max_abs_diff": obs, "obs_max_abs_diff_after": {k: float(per_step[k - 1]) for k in marks},
+            "state_max_abs_diff": worst, "state_worst_leaf": worst_leaf,
             "bit_identical": obs == 0.0 and worst == 0.0, "state_leaves_not_compared": skipped}
 
 
@@ -688,11 +701,12 @@ def main():
     p.add_argument("tasks", nargs="*", help="registered tasks (envs.REGISTRY)")
     p.add_argument("--backend", default="auto", help="mjx, generalized or auto (the task's default); a comma list runs each")
     p.add_argument("--num-envs", type=int, default=256)
-    p.add_argument("--steps", type=int, default=62, help="env steps of the probe rollout and of each timed unroll")
+    p.add_argument("--steps", type=int, default=None,
+                   help=f"env steps of the probe rollout and of each timed unroll (default 62; {CHECK_STEPS} with --check-same)")
     p.add_argument("--variants", default="default,cmdbuf,cmdbuf_min1,prune",
                    help=f"comma list of {', '.join(VARIANTS)}, set:FIELD=VALUE;...; TASK@VARIANT: for that task only")
     p.add_argument("--check-same", action="store_true",
-                   help=f"only the {CHECK_STEPS}-step rollout of each variant, compared with the default's")
+                   help="only the probe rollout of each variant, compared with the default's")
     p.add_argument("--repeats", type=int, default=5, help="timed unrolls (median)")
     p.add_argument("--reach-samples", type=int, default=2000, help="configurations drawn per model for the pair distances")
     p.add_argument("--parallel", type=int, default=0, help="workers compiling at once (0: all on a GPU, 1 elsewhere)")
@@ -716,7 +730,7 @@ def main():
     if "default" not in [v.name for _, v in variants]:
         variants.insert(0, (None, VARIANTS["default"]))  # every comparison is against it
     plat = platform()
-    steps = CHECK_STEPS if a.check_same else a.steps
+    steps = a.steps or (CHECK_STEPS if a.check_same else 62)
     jobs, rows = [], []
     for task in a.tasks:
         if task not in envs.REGISTRY:
