@@ -34,7 +34,7 @@ since XLA reads XLA_FLAGS once at start:
   A variant that cannot apply (GPU flags on a CPU, a solver field the backend does
   not read, nothing to prune) is skipped with the reason in its line.
 Each variant's rollout is compared with the default's: the max |difference| of every observation
-and of the final physics state. --check-same runs only that (20 steps) and skips timing.
+and of the final physics state. --check-same runs only that (20 steps, or --steps) and skips timing.
 Workers compile in parallel (--parallel), then take turns to time (a file lock), so one timing
 at a time uses the device; --budget stops them and keeps every finished stage.
 """
