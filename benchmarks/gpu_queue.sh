@@ -30,7 +30,7 @@
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
-#                   §14d): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
+#                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
 #   STAGE=reproduce the next seed groups of the paper's rows that are not done (benchmarks/reproduce.py
 #                   run): each group is one `hcrl.py ROW_FLAGS --seed S --num-seeds K` sized to fit one
 #                   call (ant__hcrl: seeds 1-3, then 4-5; `reproduce.py list` shows every row's groups),
@@ -127,7 +127,7 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
     --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
-    "default,cmdbuf,cmdbuf_min1,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6" \
+    "default,cmdbuf,cmdbuf_min1,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3" \
     2>&1 | grep -v "^$" ;;
 side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
   [ -f "$ut/hcrl.py" ] && [ -f .anchor/run_anchor.sh ] || { echo "side_by_side: no $ut/hcrl.py or .anchor"; exit 2; }
