@@ -966,11 +966,12 @@ def test_arm_fingers_cannot_touch_within_their_limits():
         assert mujoco.mj_geomDistance(m, d, g1, g2, 1.0, np.zeros(6)) == pytest.approx(2 * slide + 1e-3, abs=1e-9)
 
 
-def _fixed_action_rollout(env, steps=20, n=2):
+def _fixed_action_rollout(env, steps=20, n=2, actions="uniform"):
     """obs of every step, the final physics state and every step's contact distances, from
-    fixed reset keys under fixed uniform actions (compiled at XLA's default level: 20 MJX steps)."""
+    fixed reset keys under fixed actions (env_profile's probe_actions: uniform or bangbang),
+    compiled at XLA's default level (tens of MJX steps)."""
     keys = jax.random.split(jax.random.PRNGKey(0), n)
-    actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, n, env.action_size), minval=-1, maxval=1)
+    actions = benchmark("env_profile").probe_actions(actions, steps, n, env.action_size)
 
     def f(keys, actions):
         def one(s, a):
@@ -1002,6 +1003,27 @@ def test_prune_contacts_keeps_arm_push_easy_rollout():
     assert diff.max() < 1e-4
     for leaf in ("qpos", "qvel"):
         np.testing.assert_allclose(getattr(ps_a, leaf), getattr(ps_b, leaf), atol=1e-4)
+
+
+def test_cheetah_line_search_bound_keeps_jaxgcrls_trajectory():
+    """cheetah's line search is cut from MuJoCo's 50 steps to 8 (CHEETAH_PHYSICS) because no state
+    needs more than 3: 100 steps of full-force strokes (and contacts) under both give the same
+    numbers, bit for bit, while a bound below the need (1) changes them (BENCHMARKS.md §14f)."""
+    if not os.environ.get("HCRL_ALL_ENVS"):
+        pytest.skip("heavy (three cheetah compiles): set HCRL_ALL_ENVS=1")
+    ours = envs.make_env("cheetah")
+    assert ours.sys.opt.ls_iterations == 8 and ours.sys.mj_model.opt.ls_iterations == 50  # the MJCF's
+    theirs = envs.make_env("cheetah")
+    theirs.sys = theirs.sys.tree_replace({"opt.ls_iterations": 50})
+    short = envs.make_env("cheetah")
+    short.sys = short.sys.tree_replace({"opt.ls_iterations": 1})
+    obs_a, ps_a, dist_a = _fixed_action_rollout(ours, steps=100, n=4, actions="bangbang")
+    obs_b, ps_b, _ = _fixed_action_rollout(theirs, steps=100, n=4, actions="bangbang")
+    assert (np.asarray(dist_a) < 0).any()  # the feet touched the floor
+    np.testing.assert_array_equal(obs_a, obs_b)
+    for leaf in ("qpos", "qvel", "qacc"):
+        np.testing.assert_array_equal(getattr(ps_a, leaf), getattr(ps_b, leaf))
+    assert np.abs(np.asarray(_fixed_action_rollout(short, steps=100, n=4, actions="bangbang")[0]) - obs_b).max() > 0
 
 
 def test_env_profile_reads_loops_from_hlo():
@@ -1072,6 +1094,26 @@ def test_env_profile_probe_steps_as_the_task(backend):
         np.testing.assert_array_equal(np.asarray(obs), np.asarray(plain))
     else:
         np.testing.assert_allclose(np.asarray(obs), np.asarray(plain), rtol=0, atol=1e-6)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**16), steps=st.integers(41, 120), n=st.integers(1, 4), size=st.integers(1, 9))
+def test_env_profile_bangbang_actions_are_full_strokes_that_switch(seed, steps, n, size):
+    """The profile's "bangbang" probe actions: every entry is -1 or +1; each actuator holds its
+    sign for 2 to 20 steps at a time (half its period of 4-40 steps); the "uniform" ones lie in
+    [-1, 1]; the draw depends on the seed alone."""
+    probe_actions = benchmark("env_profile").probe_actions
+    a = np.asarray(probe_actions("bangbang", steps, n, size, seed))
+    assert a.shape == (steps, n, size) and set(np.unique(a)) <= {-1.0, 1.0}
+    for series in a.reshape(steps, -1).T:
+        at = np.flatnonzero(np.diff(series)) + 1  # the steps where the sign changes
+        runs = np.diff(np.r_[0, at, steps])
+        assert len(at) >= 2 and runs.max() <= 20 and runs[1:-1].min(initial=2) >= 2, runs
+    u = np.asarray(probe_actions("uniform", steps, n, size, seed))
+    assert u.shape == a.shape and np.abs(u).max() <= 1.0
+    np.testing.assert_array_equal(a, probe_actions("bangbang", steps, n, size, seed))
+    with pytest.raises(ValueError, match="--actions 'random'"):
+        probe_actions("random", steps, n, size, seed)
 
 
 @settings(max_examples=200, deadline=None)

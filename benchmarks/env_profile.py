@@ -477,14 +477,34 @@ def traced_step(env, state, action):
     return new, sink[0]
 
 
-def probe_program(env, num_envs: int, steps: int, seed: int = 0):
-    """A jitted rollout of `steps` env steps from fixed reset keys under fixed uniform actions:
-    (observations (steps, N, obs), per-substep stats, reset q (N, nq), final physics state)."""
+def probe_actions(kind: str, steps: int, num_envs: int, action_size: int, seed: int = 0):
+    """Fixed actions (steps, N, action_size): "uniform", U(-1, 1) drawn anew every step; or
+    "bangbang", every actuator at -1 or +1, switching with its own period of 4-40 steps and its
+    own phase: sustained full-force strokes, the harder motion a trained policy makes (gaits,
+    impacts) that uniform noise, averaging out over steps, does not reach."""
+    import jax
+    import jax.numpy as jnp
+
+    k = jax.random.PRNGKey(seed + 1)
+    if kind == "uniform":
+        return jax.random.uniform(k, (steps, num_envs, action_size), minval=-1.0, maxval=1.0)
+    if kind == "bangbang":
+        k_p, k_f = jax.random.split(k)
+        period = jax.random.uniform(k_p, (num_envs, action_size), minval=4.0, maxval=40.0)
+        phase = jax.random.uniform(k_f, (num_envs, action_size), maxval=2 * jnp.pi)
+        t = jnp.arange(steps, dtype=jnp.float32)[:, None, None]
+        return jnp.where(jnp.sin(2 * jnp.pi * t / period + phase) >= 0, 1.0, -1.0)
+    raise ValueError(f"--actions {kind!r}: uniform or bangbang")
+
+
+def probe_program(env, num_envs: int, steps: int, seed: int = 0, actions_kind: str = "uniform"):
+    """A jitted rollout of `steps` env steps from fixed reset keys under fixed actions
+    (`probe_actions`): (observations (steps, N, obs), per-substep stats, reset q (N, nq), final
+    physics state)."""
     import jax
 
     keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
-    actions = jax.random.uniform(jax.random.PRNGKey(seed + 1), (steps, num_envs, env.action_size),
-                                 minval=-1.0, maxval=1.0)
+    actions = probe_actions(actions_kind, steps, num_envs, env.action_size, seed)
 
     def rollout(keys, actions):
         state = jax.vmap(env.reset)(keys)
@@ -549,7 +569,7 @@ def worker(spec: Dict) -> None:
            "platform": jax.default_backend(), "device": jax.devices()[0].device_kind, "jax": jax.__version__,
            # the CUDA runtime and driver: XLA drops WHILE and CONDITIONAL command buffers below 12.3
            "platform_version": jax.devices()[0].client.platform_version,
-           "num_envs": n, "steps": steps,
+           "num_envs": n, "steps": steps, "probe_actions": spec.get("actions", "uniform"),
            "physics": {"timestep": float(sys_.opt.timestep), "n_frames": int(env._n_frames),
                        "dt": float(sys_.opt.timestep) * int(env._n_frames)},
            "model": {"nq": int(m.nq), "nv": int(m.nv), "nbody": int(m.nbody), "ngeom": int(m.ngeom), "nu": int(m.nu)},
@@ -557,7 +577,7 @@ def worker(spec: Dict) -> None:
 
     # PROBE ROLLOUT: solver iterations, contacts, and the arrays the variants are compared on
     t0 = time.time()
-    run, keys, actions = probe_program(env, n, steps)
+    run, keys, actions = probe_program(env, n, steps, actions_kind=spec.get("actions", "uniform"))
     obs, stats, q0, final = jax.block_until_ready(run(keys, actions))
     row["probe_s"] = time.time() - t0  # compile and run
     stats = jax.tree.map(np.asarray, stats)
@@ -636,8 +656,15 @@ def pair_report(env, stats, q0, samples) -> List[Dict]:
              "drawn_min_dist": float(reach.get((a, b), reach.get((b, a), np.nan)))}
         r["touch_witnessed"] = bool(r["rollout_min_dist"] < margin or r["drawn_min_dist"] < margin)
         r["declared_never_touching"] = frozenset(name) in declared
-        if r["declared_never_touching"] and r["touch_witnessed"]:
-            raise RuntimeError(f"{env.name}: {r['pair']} is declared never touching, yet touched: {r}")
+        # the declaration holds within the joint limits, which the drawn configurations keep; the
+        # rollout's joints can pass them (MuJoCo's limits are soft constraints), and a touch there
+        # means pruning the pair changes the motion, which the row says
+        if r["declared_never_touching"] and r["drawn_min_dist"] < margin:
+            raise RuntimeError(f"{env.name}: {r['pair']} is declared never touching, yet touched within its limits: {r}")
+        if r["declared_never_touching"] and r["rollout_min_dist"] < margin:
+            r["touched_past_limits"] = True
+            print(f"{env.name}: {r['pair']}, declared never touching within the joint limits, touched in the "
+                  f"rollout (distance {r['rollout_min_dist']:.4f}): pruning it changes this motion", flush=True)
         rows.append(r)
     return rows
 
@@ -707,6 +734,8 @@ def main():
                    help=f"comma list of {', '.join(VARIANTS)}, set:FIELD=VALUE;...; TASK@VARIANT: for that task only")
     p.add_argument("--check-same", action="store_true",
                    help="only the probe rollout of each variant, compared with the default's")
+    p.add_argument("--actions", default="uniform", choices=("uniform", "bangbang"),
+                   help="the probe rollout's fixed actions (probe_actions); the timed unrolls draw uniform ones")
     p.add_argument("--repeats", type=int, default=5, help="timed unrolls (median)")
     p.add_argument("--reach-samples", type=int, default=2000, help="configurations drawn per model for the pair distances")
     p.add_argument("--parallel", type=int, default=0, help="workers compiling at once (0: all on a GPU, 1 elsewhere)")
@@ -766,7 +795,7 @@ def main():
         for i, (task, backend, v) in enumerate(batch):
             tag = f"{task}.{backend}.{v.name.replace(':', '_').replace(';', '_')}"
             spec = {"task": task, "backend": backend, "variant": v.name, "num_envs": a.num_envs, "steps": steps,
-                    "repeats": a.repeats, "reach_samples": a.reach_samples, "check_only": a.check_same,
+                    "repeats": a.repeats, "reach_samples": a.reach_samples, "check_only": a.check_same, "actions": a.actions,
                     "sync_dir": sync, "workers": len(batch),
                     "result": os.path.join(work, tag + ".json"), "arrays": os.path.join(work, tag + ".npz")}
             env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false",

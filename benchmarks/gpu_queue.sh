@@ -31,6 +31,9 @@
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
 #                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
+#   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
+#                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
+#                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
 #   STAGE=reproduce the next seed groups of the paper's rows that are not done (benchmarks/reproduce.py
 #                   run): each group is one `hcrl.py ROW_FLAGS --seed S --num-seeds K` sized to fit one
 #                   call (ant__hcrl: seeds 1-3, then 4-5; `reproduce.py list` shows every row's groups),
@@ -128,6 +131,9 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
     "default,cmdbuf,cmdbuf_min1,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3" \
+    2>&1 | grep -v "^$" ;;
+env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
+    --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf" \
     2>&1 | grep -v "^$" ;;
 side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
   [ -f "$ut/hcrl.py" ] && [ -f .anchor/run_anchor.sh ] || { echo "side_by_side: no $ut/hcrl.py or .anchor"; exit 2; }
