@@ -1628,7 +1628,9 @@ class ArmBase(PhysicsGoalEnv):
     marker_qpos = 7  # qpos address of the goal marker's free joint (0 when there is no cube)
     # The finger boxes' inner faces are 2 * slide + 1 mm apart, and each slide's lower limit is
     # 0 (the equality holds the two slides together): only a limit violation of over 0.5 mm on
-    # both fingers at once would close the gap.
+    # both fingers at once would close the gap. Full-force closing on nothing does that (MuJoCo's
+    # limits are soft): slides at -1.9 and -2.5 mm, boxes 3.4 mm deep, in 2 of 400 env steps of
+    # bang-bang actions (BENCHMARKS.md §14g), so pruning the pair changes those states' motion.
     never_touching = (("left_finger_geom", "right_finger_geom"),)
 
     def __init__(self, xml: str, backend: str = "mjx"):
@@ -2024,7 +2026,8 @@ def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False,
     """Build a registered task; unknown names fail with the list of valid ones. backend "auto"
     is the task's `default_backend`. prune_contacts: build the model without the task's
     `never_touching` pairs: fewer contacts for the collision and the solver, and the same motion
-    while the joints keep within their limits, to float32 rounding (fewer constraint rows change
+    while the joints keep within their limits (which full-force actions can push them past,
+    BENCHMARKS.md §14g), to float32 rounding (fewer constraint rows change
     the length of MJX's sums, so the trajectory is not bit-identical); a task without such
     pairs refuses it. substeps: `split_agent_step` (None: the task's own split)."""
     if name not in REGISTRY:
