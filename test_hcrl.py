@@ -4,6 +4,7 @@ Identities are checked against naive Python references on random inputs (hypothe
 gradients that must vanish are checked to be exactly zero, those that must flow to be non-zero.
 """
 
+import copy
 import csv
 import dataclasses
 import functools
@@ -904,7 +905,7 @@ def test_split_agent_step_keeps_the_agent_step_and_the_rest_of_the_model():
                 envs.make_env(name, substeps=2)
             continue
         n = int(rng.choice([k for k in range(1, 51) if k != own._n_frames]))
-        split = envs.make_env(name, substeps=n)
+        split = envs.split_agent_step(copy.copy(own), n)  # rebinds the copy's sys, not own's
         dt, split_dt, timestep = (float(x) for x in (own.dt, split.dt, split.sys.opt.timestep))
         assert split._n_frames == n and split_dt == pytest.approx(dt, rel=1e-6), name  # float32 timesteps
         assert timestep == pytest.approx(dt / n, rel=1e-6), name
@@ -913,8 +914,10 @@ def test_split_agent_step_keeps_the_agent_step_and_the_rest_of_the_model():
         for (path, x), (_, y) in zip(a, b):
             if jax.tree_util.keystr(path) != ".opt.timestep":
                 np.testing.assert_array_equal(x, y, err_msg=f"{name}{jax.tree_util.keystr(path)}")
-        same = envs.make_env(name, substeps=own._n_frames)
+        same = envs.split_agent_step(copy.copy(own), own._n_frames)
         assert (same._n_frames, same.sys.opt.timestep) == (own._n_frames, own.sys.opt.timestep)
+    via = envs.make_env("reacher", substeps=7)  # what --substeps builds
+    assert via._n_frames == 7 and float(via.dt) == pytest.approx(float(envs.make_env("reacher").dt), rel=1e-6)
     with pytest.raises(ValueError, match="--substeps 0: at least 1"):
         envs.make_env("reacher", substeps=0)
     with pytest.raises(ValueError, match="--substeps: point_mass is analytic"):  # before any folder is made
@@ -1096,13 +1099,14 @@ def test_env_profile_probe_steps_as_the_task(backend):
         np.testing.assert_allclose(np.asarray(obs), np.asarray(plain), rtol=0, atol=1e-6)
 
 
-@settings(max_examples=20, deadline=None)
-@given(seed=st.integers(0, 2**16), steps=st.integers(41, 120), n=st.integers(1, 4), size=st.integers(1, 9))
-def test_env_profile_bangbang_actions_are_full_strokes_that_switch(seed, steps, n, size):
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**16), shape=st.sampled_from([(41, 1, 1), (60, 2, 7), (120, 4, 9)]))
+def test_env_profile_bangbang_actions_are_full_strokes_that_switch(seed, shape):
     """The profile's "bangbang" probe actions: every entry is -1 or +1; each actuator holds its
     sign for 2 to 20 steps at a time (half its period of 4-40 steps); the "uniform" ones lie in
     [-1, 1]; the draw depends on the seed alone."""
     probe_actions = benchmark("env_profile").probe_actions
+    steps, n, size = shape  # few shapes: each new one compiles the draws again
     a = np.asarray(probe_actions("bangbang", steps, n, size, seed))
     assert a.shape == (steps, n, size) and set(np.unique(a)) <= {-1.0, 1.0}
     for series in a.reshape(steps, -1).T:
