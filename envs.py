@@ -1119,10 +1119,11 @@ class HumanoidMaze(Humanoid):
 # ---------------------------------------------------------------------------------------
 # The half cheetah: brax's half_cheetah (6 actuated joints, actions (6) in [-1, 1]).
 # ---------------------------------------------------------------------------------------
-# The MJCF's timestep 0.01 and solver (Newton, 4 iterations), with its line search cut from MuJoCo's
-# default 50 steps to 8: under vmap every solver iteration runs all of them, converged or not
-# (74% of the step's kernels), while no cheetah state seen needs more than 3, so the trajectories
-# are bit for bit JaxGCRL's (16 envs x 1000 steps of full-force strokes; BENCHMARKS.md §14f).
+# The MJCF's timestep 0.01 and solver (Newton, 4 iterations), with its line search cut from
+# MuJoCo's default 50 steps to 8: under vmap every solver iteration runs all of them, converged
+# or not (the 42 cut were 74% of the step's kernels), while no cheetah state seen needs more than
+# 3, so the trajectories are bit for bit JaxGCRL's (16 envs x 1000 steps of full-force strokes;
+# BENCHMARKS.md §14f).
 CHEETAH_PHYSICS = {"mjx": Physics(None, 5, {"opt.ls_iterations": 8})}
 
 
