@@ -8,11 +8,13 @@ One JSON line per task, backend and variant (printed, and appended to --out):
   collision driver builds (grouped by collision function, with the contacts each emits), and for
   each pair whether it was seen touching: in configurations drawn over the joint ranges around
   the task's reset states, or in the rollout. A task's declared `never_touching` pairs are
-  checked against both (a touching witness is an error).
+  checked against both: a touch in the drawn configurations (within the joint limits) is an
+  error; one in the rollout, whose joints can pass their soft limits, is reported.
 - solver: its settings, and over a rollout of --steps env steps from fixed reset keys under
   fixed pseudo-random actions (--actions: uniform, or bangbang full-force strokes), the
-  iterations it used per substep (MJX: its solver loop's trips, counted; brax generalized: the iterations its projected-gradient solve needs, rerun
-  beside the step) and the contacts active per substep.
+  iterations it used per substep (MJX: its solver loop's trips, counted; brax generalized: the
+  iterations its projected-gradient solve needs, rerun beside the step) and the contacts active
+  per substep.
 - program: while loops (with their trip counts), conditionals, fusions and custom calls of the
   optimised HLO of one vmapped env step and of the timed rollout, and what one env step
   executes: kernels (ops left after fusion), host launches (kernels outside command buffers,
