@@ -446,7 +446,10 @@ def _substep_stats(env, ps, nxt, act, trips):
     # nxt.x enter the next substep's solve
     iters, qf = _generalized_solve(env, ps, act)
     c = brax_contact.get(env.sys, nxt.x)
-    return {"solver_iterations": iters, "active": c.dist < 0, "dist": c.dist, "geom1": c.geom1, "geom2": c.geom2,
+    # a model without contact pairs (reacher) has no rows, as MJX gives such a model
+    dist = jnp.zeros((0,)) if c is None else c.dist
+    geom1, geom2 = (jnp.zeros((0,), jnp.int32),) * 2 if c is None else (c.geom1, c.geom2)
+    return {"solver_iterations": iters, "active": dist < 0, "dist": dist, "geom1": geom1, "geom2": geom2,
             "force_error": jnp.max(jnp.abs(qf - nxt.qf_constraint))}
 
 
@@ -571,7 +574,7 @@ def worker(spec: Dict) -> None:
            "platform": jax.default_backend(), "device": jax.devices()[0].device_kind, "jax": jax.__version__,
            # the CUDA runtime and driver: XLA drops WHILE and CONDITIONAL command buffers below 12.3
            "platform_version": jax.devices()[0].client.platform_version,
-           "num_envs": n, "steps": steps, "probe_actions": spec.get("actions", "uniform"),
+           "num_envs": n, "steps": steps, "probe_actions": spec["actions"],
            "physics": {"timestep": float(sys_.opt.timestep), "n_frames": int(env._n_frames),
                        "dt": float(sys_.opt.timestep) * int(env._n_frames)},
            "model": {"nq": int(m.nq), "nv": int(m.nv), "nbody": int(m.nbody), "ngeom": int(m.ngeom), "nu": int(m.nu)},
@@ -579,7 +582,7 @@ def worker(spec: Dict) -> None:
 
     # PROBE ROLLOUT: solver iterations, contacts, and the arrays the variants are compared on
     t0 = time.time()
-    run, keys, actions = probe_program(env, n, steps, actions_kind=spec.get("actions", "uniform"))
+    run, keys, actions = probe_program(env, n, steps, actions_kind=spec["actions"])
     obs, stats, q0, final = jax.block_until_ready(run(keys, actions))
     row["probe_s"] = time.time() - t0  # compile and run
     stats = jax.tree.map(np.asarray, stats)

@@ -30,7 +30,8 @@
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
-#                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl; BUDGET (default 540) seconds, what is left then skipped
+#                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl;
+#                   BUDGET (default 540) seconds, what is left then skipped
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
