@@ -42,8 +42,11 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()) as _chatter:
     import mujoco
     from brax import actuator as brax_actuator
+    from brax import base as brax_base
     from brax import math as brax_math
     from brax.envs.base import Env, PipelineEnv, State
+    from brax.mjx import base as brax_mjx_base
+    from mujoco import mjx
     from brax.io import mjcf
 for _line in _chatter.getvalue().splitlines():
     if not _line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
@@ -87,6 +90,36 @@ def mjx_fast_opt(iterations: int, ls_iterations: int) -> Dict:
         "opt.ls_iterations": ls_iterations,
         "opt.disableflags": int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP),
     }
+
+
+def mjx_reset_state(sys, q: jax.Array, qd: jax.Array):
+    """The MJX physics state at (q, qd) that a reset needs, without the contacts, constraint
+    rows and accelerations of the mjx.forward that brax's init runs.
+
+    MJX's step begins with forward(), which derives every such quantity afresh from the
+    integration state (qpos, qvel, act, ctrl, mocap, applied forces, qacc_warmstart, time)
+    before it reads any; only the integrator writes qacc_warmstart. So what a reset leaves out
+    is never read: the trajectory from it is bit-identical to brax's init (tested), while the
+    reset's program loses collision detection, the constraint assembly and the solve, about as
+    large a program as one substep (a third of an MJX ant env step's program, with its
+    auto-reset, and a fifth of an arm's; BENCHMARKS.md §19). What the observations read is
+    computed: the bodies' frames (x), their velocities (xd) and the actuator forces (an arm's
+    gripper force); contacts, constraint rows and qacc of the reset state itself are
+    make_data's zeros."""
+    d = mjx.make_data(sys).replace(qpos=q, qvel=qd)
+    for stage in (mjx.kinematics, mjx.com_pos, mjx.tendon, mjx.transmission):
+        d = stage(sys, d)
+    d = d.tree_replace({"_impl.actuator_velocity": d._impl.actuator_moment @ d.qvel})
+    d = mjx.fwd_actuation(sys, mjx.com_vel(sys, d))
+    # brax's view of the same data: link frames and CoM-frame velocities moved to the links
+    cvel = brax_base.Motion(vel=d.cvel[1:, 3:], ang=d.cvel[1:, :3])
+    to_link = brax_base.Transform.create(pos=d.xpos[1:] - d.subtree_com[sys.body_rootid[1:]])
+    c = d._impl.contact
+    body = jnp.asarray(sys.geom_bodyid) - 1  # brax numbers links from 0, MuJoCo's world is body 0
+    contact = brax_base.Contact(link_idx=(body[c.geom1], body[c.geom2]),
+                                elasticity=jnp.zeros(c.pos.shape[0]), **c.__dict__)
+    return brax_mjx_base.State(q=d.qpos, qd=d.qvel, x=brax_base.Transform(pos=d.xpos[1:], rot=d.xquat[1:]),
+                               xd=to_link.vmap().do(cvel), contact=contact, **d.__dict__)
 
 
 class GoalEnv(Env):
@@ -213,6 +246,14 @@ class PhysicsGoalEnv(GoalEnv, PipelineEnv):
             gear = jnp.broadcast_to(jnp.asarray(physics.gear, jnp.float32), sys.actuator.gear.shape)
             sys = sys.replace(actuator=sys.actuator.replace(gear=gear))
         PipelineEnv.__init__(self, sys, backend=backend, n_frames=physics.n_frames)
+
+    def pipeline_init(self, q, qd, act=None, ctrl=None):
+        """The physics state at (q, qd); on MJX the lighter one of `mjx_reset_state`."""
+        if self.backend != "mjx":
+            return super().pipeline_init(q, qd, act, ctrl)
+        if act is not None or ctrl is not None:
+            raise NotImplementedError("an MJX reset starts at rest: act and ctrl are make_data's")
+        return mjx_reset_state(self.sys, q, qd)
 
     def _step_physics(self, ps, action):
         return self.pipeline_step(ps, action)

@@ -810,6 +810,56 @@ def test_env_invariants(name):
     # whose type changes, so reaching this line proves it without tracing either again
 
 
+MJX_TASKS = ("ant", "ant_u_maze", "ant_push", "ant_region", "humanoid", "cheetah", "reacher", "simple_u_maze",
+             "pusher_easy", "pusher_hard", "pusher_reacher", "pusher2", "arm_reach", "arm_push_easy",
+             "arm_push_hard", "arm_binpick_easy", "arm_binpick_hard", "arm_grasp")
+
+
+@pytest.mark.parametrize("name", MJX_TASKS)
+def test_mjx_reset_state_steps_as_braxs_init(name):
+    """An MJX reset without forward()'s contacts, constraints and accelerations
+    (envs.mjx_reset_state) is brax's init wherever it is read: the same observation, metrics and
+    done, the same q, qd, x, xd and actuator forces, and after one step every leaf of the state
+    bit for bit; and its program is smaller. MJX ant in the default suite, one task of each
+    other family that offers MJX with HCRL_ALL_ENVS=1 (70-150 s of compile each for the arms)."""
+    if name != "ant" and not os.environ.get("HCRL_ALL_ENVS"):
+        pytest.skip("heavy (an MJX task's reset and step): set HCRL_ALL_ENVS=1")
+    env = envs.make_env(name, backend="mjx")
+    braxs = lambda q, qd: envs.PipelineEnv.pipeline_init(env, q, qd)
+
+    def reset_with(init, key):
+        env.pipeline_init = init  # an instance attribute shadows the class's method while traced
+        try:
+            return env.reset(key)
+        finally:
+            del env.pipeline_init
+
+    light_eqns = len(jax.make_jaxpr(env.reset)(jax.random.PRNGKey(0)).eqns)
+    brax_eqns = len(jax.make_jaxpr(lambda k: reset_with(braxs, k))(jax.random.PRNGKey(0)).eqns)
+    assert light_eqns < brax_eqns
+
+    def f(key):
+        k_reset, k_act = jax.random.split(key)
+        keys = jax.random.split(k_reset, 2)
+        ours = jax.lax.map(env.reset, keys)
+        theirs = jax.lax.map(lambda k: reset_with(braxs, k), keys)
+        both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), ours, theirs)  # one step program
+        a = jax.random.uniform(k_act, (2, env.action_size), minval=-1, maxval=1)
+        return ours, theirs, jax.vmap(env.step)(both, jnp.concatenate([a, a]))
+
+    ours, theirs, stepped = jax.jit(f).lower(jax.random.PRNGKey(1)).compile(compiler_options=PROBE_OPTIONS)(
+        jax.random.PRNGKey(1))
+    assert jax.tree.structure(ours) == jax.tree.structure(theirs)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs)):
+        assert (a.shape, a.dtype) == (b.shape, b.dtype)
+    read = lambda s: (s.obs, s.metrics, s.done, s.pipeline_state.q, s.pipeline_state.qd, s.pipeline_state.x,
+                      s.pipeline_state.xd, s.pipeline_state.qfrc_actuator)
+    for a, b in zip(jax.tree.leaves(read(ours)), jax.tree.leaves(read(theirs))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for leaf in jax.tree.leaves(stepped):
+        np.testing.assert_array_equal(np.asarray(leaf[:2]), np.asarray(leaf[2:]))
+
+
 def test_unknown_env_lists_valid_names():
     with pytest.raises(ValueError, match="point_mass"):
         envs.make_env("no_such_env")
