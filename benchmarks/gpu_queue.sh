@@ -37,7 +37,8 @@
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
 #   STAGE=reset_program  §19: the compile time and size of an MJX reset, an auto-resetting env step
 #                   and the training epoch (hcrl, crl) on ant and arm_push_easy, brax's init against
-#                   envs.mjx_reset_state: reset_program_gpu.jsonl (about 4 min)
+#                   envs.mjx_reset_state, and the time of an env step with and without every env
+#                   resetting: reset_program_gpu.jsonl (about 5 min)
 #   STAGE=reproduce the next seed groups of the paper's rows that are not done (benchmarks/reproduce.py
 #                   run): each group is one `hcrl.py ROW_FLAGS --seed S --num-seeds K` sized to fit one
 #                   call (ant__hcrl: seeds 1-3, then 4-5; `reproduce.py list` shows every row's groups),
@@ -164,7 +165,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
   done
   rm -rf "$OUT/sbs" ;;
 reset_program) timeout ${LIMIT:-560} python3 benchmarks/reset_program.py --tasks ant,arm_push_easy --algos hcrl,crl \
-    --out "$OUT/reset_program_gpu.jsonl" 2>&1 | grep -v "^$" ;;
+    --parts reset,env_step,resetting_step,epoch --out "$OUT/reset_program_gpu.jsonl" 2>&1 | grep -v "^$" ;;
 reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
   --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${GROUP_SIZE:+--group-size "$GROUP_SIZE"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
