@@ -45,9 +45,9 @@ with contextlib.redirect_stdout(io.StringIO()) as _chatter:
     from brax import base as brax_base
     from brax import math as brax_math
     from brax.envs.base import Env, PipelineEnv, State
+    from brax.io import mjcf
     from brax.mjx import base as brax_mjx_base
     from mujoco import mjx
-    from brax.io import mjcf
 for _line in _chatter.getvalue().splitlines():
     if not _line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
         print(_line)
@@ -101,8 +101,8 @@ def mjx_reset_state(sys, q: jax.Array, qd: jax.Array):
     before it reads any; only the integrator writes qacc_warmstart. So what a reset leaves out
     is never read: the trajectory from it is bit-identical to brax's init (tested), while the
     reset's program loses collision detection, the constraint assembly and the solve, about as
-    large a program as one substep (a third of an MJX ant env step's program, with its
-    auto-reset, and a fifth of an arm's; BENCHMARKS.md §19). What the observations read is
+    large a program as one substep (a quarter of an MJX ant env step's program with its
+    auto-reset, a fifth of an arm's; BENCHMARKS.md §19). What the observations read is
     computed: the bodies' frames (x), their velocities (xd) and the actuator forces (an arm's
     gripper force); contacts, constraint rows and qacc of the reset state itself are
     make_data's zeros."""

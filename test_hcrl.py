@@ -820,8 +820,9 @@ def test_mjx_reset_state_steps_as_braxs_init(name):
     """An MJX reset without forward()'s contacts, constraints and accelerations
     (envs.mjx_reset_state) is brax's init wherever it is read: the same observation, metrics and
     done, the same q, qd, x, xd and actuator forces, and after one step every leaf of the state
-    bit for bit; and its program is smaller. MJX ant in the default suite, one task of each
-    other family that offers MJX with HCRL_ALL_ENVS=1 (70-150 s of compile each for the arms)."""
+    bit for bit; and its program is smaller. MJX ant in the default suite; with HCRL_ALL_ENVS=1
+    one task of each other family that offers MJX and every pusher and arm (70-150 s of compile
+    each for the arms). BENCHMARKS.md §19 ran it on all 31 MJX tasks."""
     if name != "ant" and not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("heavy (an MJX task's reset and step): set HCRL_ALL_ENVS=1")
     env = envs.make_env(name, backend="mjx")
