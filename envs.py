@@ -251,8 +251,8 @@ class PhysicsGoalEnv(GoalEnv, PipelineEnv):
         """The physics state at (q, qd); on MJX the lighter one of `mjx_reset_state`."""
         if self.backend != "mjx":
             return super().pipeline_init(q, qd, act, ctrl)
-        if act is not None or ctrl is not None:
-            raise NotImplementedError("an MJX reset starts at rest: act and ctrl are make_data's")
+        if act is not None or ctrl is not None:  # no task passes them; untested here, so refused
+            raise ValueError(f"{self.name}: an MJX reset starts from make_data's act and ctrl")
         return mjx_reset_state(self.sys, q, qd)
 
     def _step_physics(self, ps, action):

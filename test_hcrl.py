@@ -835,6 +835,8 @@ def test_mjx_reset_state_steps_as_braxs_init(name):
         finally:
             del env.pipeline_init
 
+    with pytest.raises(ValueError, match="act and ctrl"):  # refused, not silently dropped
+        env.pipeline_init(env.sys.init_q, jnp.zeros(env.sys.qd_size()), ctrl=jnp.ones(env.action_size))
     light_eqns = len(jax.make_jaxpr(env.reset)(jax.random.PRNGKey(0)).eqns)
     brax_eqns = len(jax.make_jaxpr(lambda k: reset_with(braxs, k))(jax.random.PRNGKey(0)).eqns)
     assert light_eqns < brax_eqns

@@ -446,9 +446,10 @@ def _substep_stats(env, ps, nxt, act, trips):
     # nxt.x enter the next substep's solve
     iters, qf = _generalized_solve(env, ps, act)
     c = brax_contact.get(env.sys, nxt.x)
-    # a model without contact pairs (reacher) has no rows, as MJX gives such a model
-    dist = jnp.zeros((0,)) if c is None else c.dist
-    geom1, geom2 = (jnp.zeros((0,), jnp.int32),) * 2 if c is None else (c.geom1, c.geom2)
+    if c is None:  # a model without contact pairs (reacher) has no rows, as MJX gives such a model
+        dist, geom1, geom2 = jnp.zeros((0,)), jnp.zeros((0,), jnp.int32), jnp.zeros((0,), jnp.int32)
+    else:
+        dist, geom1, geom2 = c.dist, c.geom1, c.geom2
     return {"solver_iterations": iters, "active": dist < 0, "dist": dist, "geom1": geom1, "geom2": geom2,
             "force_error": jnp.max(jnp.abs(qf - nxt.qf_constraint))}
 

@@ -46,6 +46,14 @@ def timed_compile(lowered):
     return round(time.time() - t0, 2), instructions(compiled)
 
 
+def emit(line):
+    """A result line to stdout and, with --out, to the JSONL file."""
+    print(json.dumps(line), flush=True)
+    if a.out:
+        with open(a.out, "a") as fh:
+            fh.write(json.dumps(line) + "\n")
+
+
 options = hcrl.cpu_compiler_options() if jax.default_backend() == "cpu" else None
 for task in a.tasks.split(","):
     for init in a.inits.split(","):
@@ -79,7 +87,8 @@ for task in a.tasks.split(","):
                     es = jax.block_until_ready(f(es, jax.random.fold_in(key, i)))
                     times.append(time.time() - t0)
                 row[label] = round(1e3 * float(np.median(times[1:])), 2)  # 30 calls after a warm-up
-        print(json.dumps(row), flush=True)
+        if "epoch" not in parts:
+            emit(row)
         for algo in a.algos.split(",") if "epoch" in parts else ():
             args = hcrl.validate(hcrl.Args(env=task, backend="mjx", algo=algo, num_envs=a.num_envs), env)
             plan = hcrl.run_plan(args)
@@ -87,11 +96,4 @@ for task in a.tasks.split(","):
             keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(1))
             ts = jax.eval_shape(fns[0], keys)
             s, n = timed_compile(fns[2].lower(ts))
-            line = dict(row, algo=algo, epoch_compile_s=s, epoch_instructions=n)
-            print(json.dumps(line), flush=True)
-            if a.out:
-                with open(a.out, "a") as fh:
-                    fh.write(json.dumps(line) + "\n")
-        if a.out and "epoch" not in parts:
-            with open(a.out, "a") as fh:
-                fh.write(json.dumps(row) + "\n")
+            emit(dict(row, algo=algo, epoch_compile_s=s, epoch_instructions=n))
