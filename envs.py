@@ -48,6 +48,7 @@ with contextlib.redirect_stdout(io.StringIO()) as _chatter:
     from brax.io import mjcf
     from brax.mjx import base as brax_mjx_base
     from mujoco import mjx
+    from mujoco.mjx._src import collision_driver as mjx_collision  # its pair groups (Maze.broadphase)
 for _line in _chatter.getvalue().splitlines():
     if not _line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
         print(_line)
@@ -232,9 +233,12 @@ class PhysicsGoalEnv(GoalEnv, PipelineEnv):
     reset_noise_scale: float = 0.1
     fuse_bodies: bool = True  # False: MJCF written already fused that keeps joint-less (mocap) bodies
 
-    def __init__(self, xml: str, backend: str):
+    def __init__(self, xml: str, backend: str, culled_walls: Maze | None = None):
+        """culled_walls: a maze whose far walls MJX's broadphase skips (`Maze.broadphase`)."""
         check_backend(self.name or type(self).__name__, backend, tuple(self.physics))
         physics = self.physics[backend]
+        if culled_walls is not None:
+            xml = culled_walls.broadphase(xml)
         with _mujoco_warnings_dropped("compiler attribute 'settotalmass' is deprecated"):
             if self.fuse_bodies:  # brax's loader fuses every joint-less body into its parent
                 sys = mjcf.loads(xml)
@@ -452,14 +456,70 @@ class Maze:
         if len(self.starts) == 0 or len(self.goals) == 0:
             raise ValueError("maze layout needs at least one R and one G cell")
 
+    def wall_names(self) -> List[str]:
+        return [f"block_{int(round(x / self.scale))}_{int(round(y / self.scale))}" for x, y in self.walls]
+
     def wall_geoms(self) -> List[str]:
         """One static box per wall cell (contype 1, conaffinity 1: walls touch every collider)."""
         s, h = self.scale, MAZE_HEIGHT / 2 * self.scale
         return [
-            f'<geom name="block_{int(round(x / s))}_{int(round(y / s))}" type="box" '
-            f'pos="{x} {y} {h}" size="{s / 2} {s / 2} {h}" contype="1" conaffinity="1" '
-            f'rgba="0.7 0.5 0.3 1"/>'
-            for x, y in self.walls]
+            f'<geom name="{name}" type="box" pos="{x} {y} {h}" size="{s / 2} {s / 2} {h}" '
+            f'contype="1" conaffinity="1" rgba="0.7 0.5 0.3 1"/>'
+            for name, (x, y) in zip(self.wall_names(), self.walls)]
+
+    def pair_limit(self, model: mujoco.MjModel) -> int:
+        """The fewest pairs per collision function that MJX's broadphase can keep (its numeric
+        `max_geom_pairs`: the K pairs whose bounding spheres are nearest) and still keep every
+        pair that can touch, so that the contacts in effect stay the same.
+
+        A pair can touch only while its bounding spheres, grown by the geoms' margins, overlap.
+        The walls' centres lie on the lattice s * Z^2, so a geom of bounding radius r meets the
+        grown sphere of at most (floor(2 rho / s) + 1)^2 walls at once, rho = r + the walls'
+        radius + both margins (4 for every geom of the ant: rho 3.4 against s = 4). Pairs
+        between moving geoms are all counted, since they may touch anywhere. K is the largest
+        such count over the collision functions MJX culls (its broadphase skips planes and
+        height fields). MJX also computes the contacts of every kept pair, touching or not, so
+        culling the far walls removes work only: the contacts left, and the motion, are the
+        same to float rounding (the sums over contacts run in another order; BENCHMARKS.md §20)."""
+        walls = {model.geom(name).id for name in self.wall_names()}
+        wall_r = max(model.geom_rbound[g] + model.geom_margin[g] for g in walls)
+
+        def meets(g: int) -> int:  # walls whose grown bounding sphere a geom can overlap at once
+            rho = model.geom_rbound[g] + model.geom_margin[g] + wall_r
+            return (int(2 * rho // self.scale) + 1) ** 2
+
+        limit = 0
+        for key, pairs in mjx_collision._geom_groups(model).items():
+            if {int(t) for t in key.types} & {mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_HFIELD}:
+                continue
+            movers: Dict[int, int] = {}  # geom paired with walls -> how many walls
+            free = 0  # pairs of two moving geoms
+            for g1, g2, _ in pairs:
+                if g1 in walls or g2 in walls:
+                    g = g2 if g1 in walls else g1
+                    movers[g] = movers.get(g, 0) + 1
+                else:
+                    free += 1
+            limit = max(limit, free + sum(min(n, meets(g)) for g, n in movers.items()))
+        return limit
+
+    def broadphase(self, xml: str) -> str:
+        """The model with MJX's broadphase on at `pair_limit`: each moving geom's pairs with the
+        walls it cannot reach are skipped, which is most of a maze's contacts (ant_u_maze 264 to
+        90, ant_big_maze 524 to 90), on every backend, since brax's pipelines collide through
+        mjx.collision. MJX 3.x reads the numeric's value at its object id rather than its address,
+        so it goes first among the numerics, where the two agree; checked here."""
+        with _mujoco_warnings_dropped("compiler attribute 'settotalmass' is deprecated"):
+            limit = self.pair_limit(mujoco.MjModel.from_xml_string(xml))
+            root = ET.fromstring(xml)
+            if root.find("custom") is None:
+                root.append(ET.Element("custom"))
+            root.find("custom").insert(0, ET.Element("numeric", name="max_geom_pairs", data=str(limit)))
+            xml = ET.tostring(root, encoding="unicode")
+            read = mjx_collision._numeric(mujoco.MjModel.from_xml_string(xml), "max_geom_pairs")
+        if read != limit:
+            raise RuntimeError(f"MJX reads max_geom_pairs as {read}, not {limit}: its numeric lookup changed")
+        return xml
 
 
 def _layout(table: Dict[str, str], name: str) -> str:
@@ -663,10 +723,10 @@ class AntBall(AntBase):
     tracked = (-2, -1)
     goal_radius = 5.0
 
-    def __init__(self, backend: str = "mjx", world_geoms: Sequence[str] = ()):
+    def __init__(self, backend: str = "mjx", world_geoms: Sequence[str] = (), culled_walls: Maze | None = None):
         xml = ant_xml(target_range=100.0, collide_torso=True, bodies_before_target=[_ball_body()],
                       extra_init_qpos=[0, 0], world_geoms=world_geoms)
-        super().__init__(xml, backend)
+        super().__init__(xml, backend, culled_walls)
 
     def _draw_ball_goal(self, rng) -> Tuple[jax.Array, jax.Array]:
         k_goal, k_ball = jax.random.split(rng)
@@ -697,10 +757,10 @@ class AntMaze(AntBase):
     maze_scale = 4.0
     prefix, suffix = "ant", ""
 
-    def __init__(self, layout: str = "u_maze", backend: str = "mjx"):
+    def __init__(self, layout: str = "u_maze", backend: str = "mjx", broadphase: bool = True):
         self.maze = Maze(_layout(MAZE_LAYOUTS, layout), self.maze_scale)
         self.name = f"{self.prefix}_{layout}{self.suffix}"
-        super().__init__(self._xml(), backend)
+        super().__init__(self._xml(), backend, self.maze if broadphase else None)
 
     def _xml(self) -> str:
         return ant_xml(floor_size=300.0, target_range=100.0, collide_torso=True, collide_aux=True,
@@ -742,10 +802,10 @@ class AntBallMaze(AntBall):
 
     maze_scale = 4.0
 
-    def __init__(self, layout: str = "big_maze", backend: str = "mjx"):
+    def __init__(self, layout: str = "big_maze", backend: str = "mjx", broadphase: bool = True):
         self.maze = Maze(_layout(ANT_BALL_MAZE_LAYOUTS, layout), self.maze_scale)
         self.name = f"ant_ball_{layout}"
-        super().__init__(backend, world_geoms=self.maze.wall_geoms())
+        super().__init__(backend, world_geoms=self.maze.wall_geoms(), culled_walls=self.maze if broadphase else None)
 
     def _draw_ball_goal(self, rng):
         k_goal, k_ball = jax.random.split(rng)
@@ -972,8 +1032,8 @@ class AntMazeRoom(RegionGoals, AntMaze):
     suffix = "_room"
     nowhere = (0.0, 0.0)  # the centre of the corner wall cell (0, 0)
 
-    def __init__(self, layout: str = "u_maze", backend: str = "mjx"):
-        super().__init__(layout, backend)
+    def __init__(self, layout: str = "u_maze", backend: str = "mjx", broadphase: bool = True):
+        super().__init__(layout, backend, broadphase)
         self.rooms = MazeRooms(_layout(MAZE_ROOMS, layout), self.maze)
         self.codes = np.eye(self.rooms.num_rooms, dtype=np.float32)
         self.anchors = self.rooms.anchors
@@ -1058,8 +1118,8 @@ class Humanoid(PhysicsGoalEnv):
     healthy_z_range = (1.0, 2.0)
     goal_radius = (1.0, 5.0)
 
-    def __init__(self, backend: str = "mjx", xml: str | None = None):
-        super().__init__(xml or humanoid_xml(), backend)
+    def __init__(self, backend: str = "mjx", xml: str | None = None, culled_walls: Maze | None = None):
+        super().__init__(xml or humanoid_xml(), backend, culled_walls)
         start = self.sys.q_size() + self.sys.qd_size() + 16 * self.sys.num_links()  # = 243
         self._tau_slice = slice(start, start + self.sys.qd_size())
 
@@ -1143,12 +1203,12 @@ class HumanoidMaze(Humanoid):
 
     maze_scale = 2.0
 
-    def __init__(self, layout: str = "u_maze", backend: str = "mjx"):
+    def __init__(self, layout: str = "u_maze", backend: str = "mjx", broadphase: bool = True):
         self.maze = Maze(_layout(MAZE_LAYOUTS, layout), self.maze_scale)
         self.name = f"humanoid_{layout}"
         xml = humanoid_xml(floor_size=100.0, target_range=100.0,
                            world_geoms=self.maze.wall_geoms())
-        super().__init__(backend, xml=xml)
+        super().__init__(backend, xml=xml, culled_walls=self.maze if broadphase else None)
 
     def _draw_goal(self, rng):
         return _pick(rng, self.maze.goals)
@@ -2063,15 +2123,22 @@ def never_touching(name: str) -> Tuple[Tuple[str, str], ...]:
     return _task_class(name).never_touching
 
 
+def has_maze(name: str) -> bool:
+    """Whether a task's walls are a maze's (`Maze`), which `make_env` culls by default."""
+    return hasattr(_task_class(name), "maze_scale")
+
+
 def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False,
-             substeps: int | None = None) -> GoalEnv:
+             substeps: int | None = None, maze_broadphase: bool = True) -> GoalEnv:
     """Build a registered task; unknown names fail with the list of valid ones. backend "auto"
     is the task's `default_backend`. prune_contacts: build the model without the task's
     `never_touching` pairs: fewer contacts for the collision and the solver, and the same motion
     while the joints keep within their limits (which full-force actions can push them past,
     BENCHMARKS.md §14g), to float32 rounding (fewer constraint rows change
     the length of MJX's sums, so the trajectory is not bit-identical); a task without such
-    pairs refuses it. substeps: `split_agent_step` (None: the task's own split)."""
+    pairs refuses it. substeps: `split_agent_step` (None: the task's own split). maze_broadphase:
+    a maze task's far walls skipped by MJX's broadphase (`Maze.broadphase`: the same contacts,
+    the same motion to float rounding); False builds every wall pair, as JaxGCRL's model does."""
     if name not in REGISTRY:
         raise ValueError(f"--env {name!r} is unknown; valid names: {', '.join(sorted(REGISTRY))}")
     options = {}
@@ -2081,6 +2148,10 @@ def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False,
             raise ValueError(f"prune_contacts: {name} has no contact pair that can never touch "
                              f"(tasks with such pairs: {', '.join(offered)})")
         options["prune_contacts"] = True
+    if not maze_broadphase:
+        if not has_maze(name):
+            raise ValueError(f"maze_broadphase=False: {name} has no maze walls to cull")
+        options["broadphase"] = False
     env = REGISTRY[name](backend=default_backend(name) if backend == AUTO else backend, **options)
     env.name = name
     return env if substeps is None else split_agent_step(env, substeps)

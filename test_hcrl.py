@@ -863,6 +863,54 @@ def test_mjx_reset_state_steps_as_braxs_init(name):
         np.testing.assert_array_equal(np.asarray(leaf[:2]), np.asarray(leaf[2:]))
 
 
+@pytest.mark.parametrize("name", ["ant_u_maze", "ant_ball_u_maze", "simple_big_maze", "humanoid_u_maze"])
+def test_maze_broadphase_keeps_every_contact_that_touches(name):
+    """MJX's broadphase at `Maze.pair_limit` (on by default in a maze) culls only pairs that do
+    not touch: on configurations drawn near the walls and corners of every free cell (pressed
+    into them, the body at any orientation and joint angles), the contacts in effect (dist < 0,
+    what spring, positional and MJX's solver act on) are those of the full model, pair for pair.
+    The full model is make_env(maze_broadphase=False); a task without a maze refuses that flag.
+    ant_u_maze in the default suite; the ball, simple and humanoid mazes with HCRL_ALL_ENVS=1."""
+    if name != "ant_u_maze" and not os.environ.get("HCRL_ALL_ENVS"):
+        pytest.skip("heavy (two contact programs of a maze): set HCRL_ALL_ENVS=1")
+    from brax import contact, kinematics
+    with pytest.raises(ValueError, match="no maze walls"):
+        envs.make_env("ant", maze_broadphase=False)
+    culled, full = envs.make_env(name), envs.make_env(name, maze_broadphase=False)
+    assert envs.mjx.make_data(culled.sys)._impl.ncon < envs.mjx.make_data(full.sys)._impl.ncon
+    maze, sys = culled.maze, full.sys
+    free_cells = jnp.concatenate([maze.starts, maze.goals, maze.balls])
+    free_joint = int(sys.jnt_type[0]) == 0  # the ant and the humanoid; the simple maze's ball slides
+
+    def configuration(key):
+        k_cell, k_off, k_q, k_z, k_rot = jax.random.split(key, 5)
+        q = sys.init_q + jax.random.uniform(k_q, sys.init_q.shape, minval=-0.6, maxval=0.6)
+        xy = free_cells[jax.random.randint(k_cell, (), 0, len(free_cells))]
+        xy = xy + jax.random.uniform(k_off, (2,), minval=-0.6, maxval=0.6) * maze.scale  # 0.1 s past the edges
+        q = q.at[:2].set(xy)
+        if free_joint:
+            quat = jax.random.normal(k_rot, (4,))
+            q = q.at[2].set(jax.random.uniform(k_z, (), minval=0.1, maxval=1.2)).at[3:7].set(quat / jnp.linalg.norm(quat))
+        return kinematics.forward(sys, q, jnp.zeros(sys.qd_size()))[0]
+
+    xs = jax.vmap(configuration)(jax.random.split(jax.random.PRNGKey(0), 512))
+    both = jax.jit(jax.vmap(lambda x: (contact.get(culled.sys, x), contact.get(full.sys, x))))
+    cc, cf = jax.tree.map(np.asarray, both(xs))
+    walls = {culled.sys.mj_model.geom(n).id for n in maze.wall_names()}
+    wall_contacts, corners = 0, 0
+    for i in range(len(xs.pos)):
+        touching = lambda c: sorted((int(c.geom1[i, j]), int(c.geom2[i, j]), float(c.dist[i, j]))
+                                    for j in np.flatnonzero(c.dist[i] < 0))
+        a, b = touching(cc), touching(cf)
+        assert [p[:2] for p in a] == [p[:2] for p in b], f"configuration {i}"
+        np.testing.assert_allclose([p[2] for p in a], [p[2] for p in b], rtol=1e-5, atol=1e-6)
+        touched = {g for g1, g2, _ in b for g in (g1, g2) if g in walls}
+        wall_contacts += sum(1 for g1, g2, _ in b if {g1, g2} & walls)
+        corners += len(touched) >= 2
+    # the draw reaches what the bound is about: many wall contacts, bodies against two walls at once
+    assert wall_contacts > len(xs.pos) / 4 and corners > len(xs.pos) / 100, (wall_contacts, corners)
+
+
 def test_unknown_env_lists_valid_names():
     with pytest.raises(ValueError, match="point_mass"):
         envs.make_env("no_such_env")

@@ -28,7 +28,8 @@ Variants (--variants, a comma list; TASK@VARIANT for one task only) run in fresh
 since XLA reads XLA_FLAGS once at start:
   default; cmdbuf (command buffers also for while loops and conditionals, so a loop nest can
   run as one CUDA graph; XLA drops these two below CUDA 12.3); cmdbuf_min1 (the same, and
-  graphs of any length); prune (the task's `never_touching` contact pairs dropped,
+  graphs of any length); all_walls (a maze with every wall pair, `make_env(..., maze_broadphase=False)`,
+  the program of JaxGCRL's model); prune (the task's `never_touching` contact pairs dropped,
   `envs.make_env(..., prune_contacts=True)`); set:K=V;K=V (sys fields replaced, e.g.
   set:opt.iterations=4;opt.ls_iterations=8: the physics stays the same only while no env
   needs more); substeps:N (the agent step in N physics steps of the same total, hcrl.py's
@@ -75,6 +76,7 @@ class Variant:
     xla_flags: str = ""
     gpu_only: bool = False
     prune_contacts: bool = False
+    maze_broadphase: bool = True  # False: every wall pair of a maze, as JaxGCRL's model
     settings: Tuple[Tuple[str, object], ...] = ()  # sys fields replaced (changes the physics)
     substeps: int = 0  # envs.split_agent_step (changes the physics); 0: the task's own
 
@@ -88,6 +90,7 @@ VARIANTS = {
     # XLA makes a graph only of 5 or more consecutive commands by default (xla_gpu_graph_min_graph_size)
     "cmdbuf_min1": Variant("cmdbuf_min1", CMDBUF_LOOPS + " --xla_gpu_graph_min_graph_size=1", gpu_only=True),
     "prune": Variant("prune", prune_contacts=True),
+    "all_walls": Variant("all_walls", maze_broadphase=False),
 }
 
 
@@ -536,7 +539,7 @@ def probe_program(env, num_envs: int, steps: int, seed: int = 0, actions_kind: s
 def build_env(task: str, backend: str, variant: Variant):
     import envs
     env = envs.make_env(task, backend=backend, prune_contacts=variant.prune_contacts,
-                        substeps=variant.substeps or None)
+                        substeps=variant.substeps or None, maze_broadphase=variant.maze_broadphase)
     if variant.settings:
         env.sys = env.sys.tree_replace(dict(variant.settings))  # what PipelineEnv steps
     return env
@@ -723,6 +726,8 @@ def skip_reason(task: str, backend: str, variant: Variant, plat: str) -> str | N
         return f"GPU-only XLA flags ({variant.xla_flags}): XLA on {plat} ignores them"
     if variant.prune_contacts and not envs.never_touching(task):
         return f"{task} declares no contact pair that can never touch: nothing to prune"
+    if not variant.maze_broadphase and not envs.has_maze(task):
+        return f"{task} has no maze walls: its model is the same"
     other = [k for k, _ in variant.settings for b, fields in SOLVER_FIELDS.items() if b != backend and k in fields]
     if other:
         return f"{backend} does not read {', '.join(other)} (it reads {', '.join(SOLVER_FIELDS[backend])})"

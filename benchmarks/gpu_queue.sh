@@ -39,6 +39,11 @@
 #                   and the training epoch (hcrl, crl) on ant and arm_push_easy, brax's init against
 #                   envs.mjx_reset_state, and the time of an env step with and without every env
 #                   resetting: reset_program_gpu.jsonl (about 5 min)
+#   STAGE=maze_broadphase  §20: a maze's env-only ceiling (256, 1024 envs), contacts and compile
+#                   time with MJX's broadphase at Maze.pair_limit (the default) and with every wall
+#                   pair (JaxGCRL's model), and the two rollouts' drift beside the physics' own:
+#                   maze_broadphase_gpu.jsonl (TASKS, default ant_u_maze,ant_big_maze,simple_u_maze;
+#                   about 6 min)
 #   STAGE=reproduce the next seed groups of the paper's rows that are not done (benchmarks/reproduce.py
 #                   run): each group is one `hcrl.py ROW_FLAGS --seed S --num-seeds K` sized to fit one
 #                   call (ant__hcrl: seeds 1-3, then 4-5; `reproduce.py list` shows every row's groups),
@@ -166,6 +171,8 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
   rm -rf "$OUT/sbs" ;;
 reset_program) timeout ${LIMIT:-560} python3 benchmarks/reset_program.py --tasks ant,arm_push_easy --algos hcrl,crl \
     --parts reset,env_step,resetting_step,epoch --out "$OUT/reset_program_gpu.jsonl" 2>&1 | grep -v "^$" ;;
+maze_broadphase) timeout ${LIMIT:-560} python3 benchmarks/maze_broadphase.py --tasks "${TASKS:-ant_u_maze,ant_big_maze,simple_u_maze}" \
+    --num-envs 256 1024 --out "$OUT/maze_broadphase_gpu.jsonl" 2>&1 | grep -v "^$" ;;
 reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
   --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${GROUP_SIZE:+--group-size "$GROUP_SIZE"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
