@@ -475,18 +475,19 @@ class Maze:
         A pair can touch only while its bounding spheres, grown by the geoms' margins, overlap.
         The walls' centres lie on the lattice s * Z^2, so a geom of bounding radius r meets the
         grown sphere of at most (floor(2 rho / s) + 1)^2 walls at once, rho = r + the walls'
-        radius + both margins (4 for every geom of the ant: rho 3.4 against s = 4). Pairs
+        radius + twice the largest margin (4 for every geom of the ant: rho 3.36 against s = 4). Pairs
         between moving geoms are all counted, since they may touch anywhere. K is the largest
         such count over the collision functions MJX culls (its broadphase skips planes and
         height fields). MJX also computes the contacts of every kept pair, touching or not, so
         culling the far walls removes work only: the contacts left, and the motion, are the
         same to float rounding (the sums over contacts run in another order; BENCHMARKS.md §20)."""
         walls = {model.geom(name).id for name in self.wall_names()}
-        wall_r = max(model.geom_rbound[g] + model.geom_margin[g] for g in walls)
+        # MJX ranks pairs by the gap of their bare spheres; a pair ranked before one that can touch
+        # has a gap under the largest margin sum, so every geom's reach is grown by that sum
+        reach = max(model.geom_rbound[g] for g in walls) + 2 * float(np.max(model.geom_margin))
 
         def meets(g: int) -> int:  # walls whose grown bounding sphere a geom can overlap at once
-            rho = model.geom_rbound[g] + model.geom_margin[g] + wall_r
-            return (int(2 * rho // self.scale) + 1) ** 2
+            return (int(2 * (model.geom_rbound[g] + reach) // self.scale) + 1) ** 2
 
         limit = 0
         for key, pairs in mjx_collision._geom_groups(model).items():
