@@ -43,7 +43,7 @@
 #                   time with MJX's broadphase at Maze.pair_limit (the default) and with every wall
 #                   pair (JaxGCRL's model), and the two rollouts' drift beside the physics' own:
 #                   maze_broadphase_gpu.jsonl (TASKS, default ant_u_maze,ant_big_maze,simple_u_maze;
-#                   about 6 min)
+#                   SIZES, default "256 1024"; DRIFT steps, default 100, 0 for none; about 6 min)
 #   STAGE=reproduce the next seed groups of the paper's rows that are not done (benchmarks/reproduce.py
 #                   run): each group is one `hcrl.py ROW_FLAGS --seed S --num-seeds K` sized to fit one
 #                   call (ant__hcrl: seeds 1-3, then 4-5; `reproduce.py list` shows every row's groups),
@@ -172,7 +172,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
 reset_program) timeout ${LIMIT:-560} python3 benchmarks/reset_program.py --tasks ant,arm_push_easy --algos hcrl,crl \
     --parts reset,env_step,resetting_step,epoch --out "$OUT/reset_program_gpu.jsonl" 2>&1 | grep -v "^$" ;;
 maze_broadphase) timeout ${LIMIT:-560} python3 benchmarks/maze_broadphase.py --tasks "${TASKS:-ant_u_maze,ant_big_maze,simple_u_maze}" \
-    --num-envs 256 1024 --out "$OUT/maze_broadphase_gpu.jsonl" 2>&1 | grep -v "^$" ;;
+    --num-envs ${SIZES:-256 1024} --drift-steps "${DRIFT:-100}" --out "$OUT/maze_broadphase_gpu.jsonl" 2>&1 | grep -v "^$" ;;
 reproduce) python3 benchmarks/reproduce.py run --budget "${BUDGET:-560}" --work /tmp/repro --out "$OUT" \
   --gpus "${GPUS:-0}" ${ROWS:+--rows "$ROWS"} ${GROUP_SIZE:+--group-size "$GROUP_SIZE"} ${REPRO_ARGS:-} ;;
 *) echo "unknown stage $stage"; exit 2 ;;
