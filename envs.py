@@ -48,7 +48,7 @@ with contextlib.redirect_stdout(io.StringIO()) as _chatter:
     from brax.io import mjcf
     from brax.mjx import base as brax_mjx_base
     from mujoco import mjx
-    from mujoco.mjx._src import collision_driver as mjx_collision  # its pair groups (Maze.broadphase)
+    from mujoco.mjx._src import collision_driver as mjx_collision  # its pairs and rules (Maze.pair_limit)
 for _line in _chatter.getvalue().splitlines():
     if not _line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
         print(_line)
@@ -491,7 +491,7 @@ class Maze:
 
         limit = 0
         for key, pairs in mjx_collision._geom_groups(model).items():
-            if {int(t) for t in key.types} & {mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_HFIELD}:
+            if set(key.types) & mjx_collision._GEOM_NO_BROADPHASE:  # MJX's own test: planes, height fields
                 continue
             movers: Dict[int, int] = {}  # geom paired with walls -> how many walls
             free = 0  # pairs of two moving geoms
