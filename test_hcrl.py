@@ -1259,6 +1259,18 @@ def test_reproduce_groups_fit_their_calls():
     assert "left in this call" in R.fits(whole, work, est + R.STARTUP_S - later - 1.0, False, 2)
 
 
+def test_every_mutant_still_applies_and_changes_its_file():
+    """benchmarks/mutants.py's mutants each find their text exactly once in today's hcrl.py or
+    envs.py and change it: a mutant whose text has moved on would be reported "not applied", and
+    one that changes nothing would be reported as a hole in the suite."""
+    M = benchmark("mutants")
+    here = os.path.dirname(os.path.abspath(__file__))
+    src = {f: open(os.path.join(here, f)).read() for f in ("hcrl.py", "envs.py")}
+    assert set(M.MUTANTS) == set(M.HCRL_MUTANTS) | set(M.ENVS_MUTANTS)
+    for name, (_, old, new, file) in M.MUTANTS.items():
+        assert src[file].count(old) == 1 and old != new, name
+
+
 def test_render_ant_frames():
     """MuJoCo's headless renderer draws the task (skipped where this machine has no OpenGL)."""
     env = envs.make_env("ant")
@@ -2201,6 +2213,49 @@ def test_coordinate_goal_map_is_the_state_slice():
         np.testing.assert_array_equal(np.asarray(env.achieved_goal(obs)), obs[:, list(env.goal_indices)], err_msg=name)
         expected = (np.asarray(env.goal_distance(obs)) < env.goal_reach_thresh).astype(np.float32)
         np.testing.assert_array_equal(np.asarray(env.success(obs)), expected, err_msg=name)
+
+
+def test_state_metrics_and_done_are_the_tasks_rules(monkeypatch):
+    """GoalEnv._state, for every task whose goal is a point of the state and whose distance is
+    the plain norm: observations whose goal part sits a known distance d from the achieved goal,
+    d spread over [0, 2 x success_easy_thresh], give dist = d, success = d < goal_reach_thresh and
+    success_easy = d < success_easy_thresh; done is 1 exactly where the torso's height lies
+    outside the task's healthy range, the bounds themselves healthy, which is JaxGCRL's
+    (0.2, 1.0) for the ant family and (1.0, 2.0) for the humanoids, and no range elsewhere."""
+    rng = np.random.default_rng(0)
+    checked = set()
+    for name in sorted(set(envs.REGISTRY) - set(REGION_TASKS)):
+        env = built(name)
+        family = "ant" if isinstance(env, envs.AntBase) else "humanoid" if isinstance(env, envs.Humanoid) else None
+        assert env.healthy_z_range == {"ant": (0.2, 1.0), "humanoid": (1.0, 2.0), None: None}[family], name
+        if type(env).goal_distance is not envs.GoalEnv.goal_distance or type(env)._state is not envs.GoalEnv._state:
+            continue  # its own distance or metrics (pusher2, arm_grasp): tested with the task
+        n = 256
+        d = np.linspace(0.0, 2 * env.success_easy_thresh, n, dtype=np.float32)
+        direction = rng.normal(size=(n, env.goal_dim))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        obs = rng.normal(size=(n, env.observation_size)).astype(np.float32)
+        obs[:, env.state_dim:] = obs[:, list(env.goal_indices)] + d[:, None] * direction
+        lo, hi = env.healthy_z_range or (0.0, 0.0)
+        z = np.concatenate([[lo, hi, lo - 1e-3, hi + 1e-3], rng.uniform(lo - 1.0, hi + 1.0, n - 4)]).astype(np.float32)
+        monkeypatch.setattr(env, "_obs", lambda ps: ps.obs)  # a stand-in physics state: its obs and torso
+
+        def state(o, z):
+            s = env._state(types.SimpleNamespace(obs=o, x=types.SimpleNamespace(pos=jnp.zeros((1, 3)).at[0, 2].set(z))))
+            return s.metrics, s.done
+
+        metrics, done = jax.vmap(state)(jnp.asarray(obs), jnp.asarray(z))
+        monkeypatch.undo()
+        dist = np.asarray(metrics["dist"])
+        np.testing.assert_allclose(dist, d, rtol=1e-4, atol=1e-4, err_msg=name)
+        away = np.abs(dist - env.goal_reach_thresh) > 1e-4  # rounding may land either side of a bound
+        np.testing.assert_array_equal(np.asarray(metrics["success"])[away], (d < env.goal_reach_thresh)[away], name)
+        away = np.abs(dist - env.success_easy_thresh) > 1e-4
+        np.testing.assert_array_equal(np.asarray(metrics["success_easy"])[away], (d < env.success_easy_thresh)[away], name)
+        unhealthy = (z < lo) | (z > hi) if env.healthy_z_range else np.zeros(n, bool)
+        np.testing.assert_array_equal(np.asarray(done), unhealthy.astype(np.float32), name)
+        checked.add(family)
+    assert checked == {"ant", "humanoid", None}  # each rule met on some task
 
 
 @pytest.mark.parametrize("name", REGION_TASKS)

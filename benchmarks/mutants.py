@@ -1,11 +1,15 @@
-"""Break each core definition of hcrl.py on purpose and check that a fast unit test fails.
+"""Break each core definition of hcrl.py and envs.py on purpose and check that a fast unit test fails.
 
 Each mutant is one textual change (a flipped sign, a sum for a mean, a dropped term, a moved
 stop-gradient, a mis-wired goal, a wrong order) applied to a scratch copy of the repository;
 the fast unit tests run there with -x, and the first failing test is the one that caught it.
 A mutant that survives is a hole in the suite. Writes a markdown table to stdout (and --out).
 
-    python benchmarks/mutants.py [--only NAME ...] [--out benchmarks/results/mutants.md]
+    python benchmarks/mutants.py [--only NAME ...] [--file envs.py] [-k EXPR] [--out benchmarks/results/mutants.md]
+
+-k narrows the tests run on each copy (default: every fast test, FAST): a mutant caught by fewer
+tests is caught, while one that survives them must be run again under FAST before it counts as
+a hole.
 """
 
 import argparse
@@ -24,7 +28,7 @@ FAST = ("not (env_invariants or end_to_end or learns or two_devices or capture_v
         "or same_seed or nan_stops or cli_entry or importing or bad_input or load_model or help_list)")
 
 # name: (what breaks, old text in hcrl.py, new text)
-MUTANTS = {
+HCRL_MUTANTS = {
     "norm_sign": ("energy norm: +||x - y||", "return -jnp.sqrt(jnp.sum((x - y) ** 2, -1) + 1e-6)",
                   "return jnp.sqrt(jnp.sum((x - y) ** 2, -1) + 1e-6)"),
     "l2_sign": ("energy l2: +||x - y||^2", "return -jnp.sum((x - y) ** 2, -1)", "return jnp.sum((x - y) ** 2, -1)"),
@@ -159,24 +163,75 @@ MUTANTS = {
                          "dev.negatives)"),
     "eval_after_done": ("evaluation counts steps after the episode ended", "success = nxt.metrics[\"success\"] * active",
                         "success = nxt.metrics[\"success\"]"),
+    "no_goal_not_counted": ("hindsight_no_goal: every goal counted, not the relabelled rows alone",
+                            "none = (env.region_of(g) < 0) & counted", "none = env.region_of(g) < 0"),
 }
 
+# name: (what breaks, old text in envs.py, new text): goal maps, success rules, and the
+# speed-only changes to the physics that must leave what is simulated as it was
+ENVS_MUTANTS = {
+    "goal_map_not_the_slice": ("coordinate goal map reads the goal part, not the state",
+                               "return obs[..., jnp.asarray(self.goal_indices)]",
+                               "return obs[..., self.state_dim:]"),
+    "goal_distance_squared": ("coordinate goal distance squared, not the norm",
+                              "return jnp.linalg.norm(self.achieved_goal(obs) - obs[..., self.state_dim:], axis=-1)",
+                              "return jnp.sum((self.achieved_goal(obs) - obs[..., self.state_dim:]) ** 2, axis=-1)"),
+    "success_easy_threshold": ("success_easy by the strict threshold", '"success_easy": (dist < self.success_easy_thresh)',
+                               '"success_easy": (dist < self.goal_reach_thresh)'),
+    "healthy_range_never_ends": ("an unhealthy torso height never ends the episode", "return (z < lo) | (z > hi)",
+                                 "return (z < lo) & (z > hi)"),
+    "region_zero_goal_names_a_region": ("region goals: the zero vector names region 0",
+                                        "jnp.sum(g**2, axis=-1) > 0.5, k, -1)", "jnp.sum(g**2, axis=-1) >= 0.0, k, -1)"),
+    "region_none_succeeds": ("region goals: outside every region under the zero goal succeeds",
+                             "return ((k_goal >= 0) & (k_achieved == k_goal))", "return ((k_achieved == k_goal))"),
+    "region_map_reads_the_goal": ("region goals: the achieved goal is the commanded one",
+                                  "return self.region_code(obs[..., jnp.asarray(self.goal_indices)])",
+                                  "return obs[..., self.state_dim:]"),
+    "region_disc_too_wide": ("ant_region: discs of radius 3, not 2", "axis=-1) < self.region_radius",
+                             "axis=-1) < 1.5 * self.region_radius"),
+    "region_distance_unclamped": ("ant_region: distance negative inside the disc",
+                                  "return jnp.maximum(d - self.region_radius, 0.0)", "return d - self.region_radius"),
+    "region_zero_goal_at_an_anchor": ("region goals: the zero goal's target at region 0's anchor, not nowhere",
+                                      "jnp.where(k >= 0, jnp.asarray(self.anchors)[jnp.maximum(k, 0)], jnp.asarray(self.nowhere))",
+                                      "jnp.asarray(self.anchors)[jnp.maximum(k, 0)]"),
+    "region_of_farthest_code": ("region goals: a goal names its farthest code", "k = jnp.argmax(g @ jnp.asarray(self.codes).T, axis=-1)",
+                                "k = jnp.argmin(g @ jnp.asarray(self.codes).T, axis=-1)"),
+    "room_cells_floored": ("ant_u_maze_room: a point's cell by floor, not round", "jnp.floor(xy / self.rooms.scale + 0.5)",
+                           "jnp.floor(xy / self.rooms.scale)"),
+    "room_distance_full_cell": ("ant_u_maze_room: the distance to a cell of half-side s, not s/2",
+                                "- self.rooms.scale / 2, 0.0)", "- self.rooms.scale, 0.0)"),
+    "room_anchor_last_cell": ("ant_u_maze_room: a room's target in its last cell, not its first",
+                              "self.anchors = np.stack([self.cell_xy[np.argmax(self.cell_room == k)]",
+                              "self.anchors = np.stack([self.cell_xy[len(self.cell_room) - 1 - np.argmax(self.cell_room[::-1] == k)]"),
+    "broadphase_linear_reach": ("maze broadphase: walls per geom floor(2 rho / s) + 1, not its square",
+                                "// self.scale) + 1) ** 2", "// self.scale) + 1)"),
+    "broadphase_no_free_pairs": ("maze broadphase: the pairs between moving geoms not counted",
+                                 "limit = max(limit, free + sum(", "limit = max(limit, sum("),
+    "broadphase_numeric_last": ("maze broadphase: max_geom_pairs after brax's numerics (MJX reads another value)",
+                                'root.find("custom").insert(0, ET.Element', 'root.find("custom").insert(99, ET.Element'),
+    "reset_no_com_vel": ("MJX reset: body velocities not computed", "d = mjx.fwd_actuation(sys, mjx.com_vel(sys, d))",
+                         "d = mjx.fwd_actuation(sys, d)"),
+}
+MUTANTS = {**{k: v + ("hcrl.py",) for k, v in HCRL_MUTANTS.items()},
+           **{k: v + ("envs.py",) for k, v in ENVS_MUTANTS.items()}}
 
-def run_one(name, old, new, out_dir):
-    """The fast tests on a scratch copy with `old` replaced by `new` in hcrl.py (old == new: unmutated)."""
-    src = open(os.path.join(HERE, "hcrl.py")).read()
+
+def run_one(name, old, new, out_dir, file="hcrl.py", tests=FAST):
+    """The tests `tests` on a scratch copy with `old` replaced by `new` in `file` (old == new:
+    unmutated)."""
+    src = open(os.path.join(HERE, file)).read()
     if src.count(old) != 1:
         return "not applied", f"{src.count(old)} matches", 0.0
     work = os.path.join(out_dir, name)
     os.makedirs(work)
     for f in ("hcrl.py", "envs.py", "test_hcrl.py", "pytest.ini"):
         shutil.copy(os.path.join(HERE, f), work)
-    open(os.path.join(work, "hcrl.py"), "w").write(src.replace(old, new))
+    open(os.path.join(work, file), "w").write(src.replace(old, new))
     # the tests of benchmarks/ scripts import them; the compile cache is shared between copies
     for d in ("benchmarks", ".jax_cache"):
         os.symlink(os.path.join(HERE, d), os.path.join(work, d))
     t0 = time.time()
-    r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly", "-k", FAST],
+    r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly", "-k", tests],
                        cwd=work, capture_output=True, text=True)
     failed = re.findall(r"^FAILED (\S+)", r.stdout, re.M) or re.findall(r"^ERROR (\S+)", r.stdout, re.M)
     verdict = {0: "SURVIVED", 5: "no tests ran"}.get(r.returncode, "caught")
@@ -186,22 +241,25 @@ def run_one(name, old, new, out_dir):
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--only", nargs="*")
+    p.add_argument("--file", choices=("hcrl.py", "envs.py"), help="only the mutants of this file")
+    p.add_argument("-k", dest="tests", default=FAST, help="the tests run on each copy (default: FAST)")
     p.add_argument("--out")
     a = p.parse_args()
+    chosen = {n: m for n, m in MUTANTS.items() if (not a.only or n in a.only) and (not a.file or m[3] == a.file)}
+    if a.only and set(a.only) - set(MUTANTS):
+        sys.exit(f"--only: no mutant named {', '.join(sorted(set(a.only) - set(MUTANTS)))}")
     os.makedirs(os.path.join(HERE, ".jax_cache"), exist_ok=True)
     lines = ["| mutant | what breaks | verdict | first failing test | s |", "|---|---|---|---|---:|"]
     with tempfile.TemporaryDirectory() as out_dir:
         # a mutant counts as caught only if the same tests pass on the same scratch copy unmutated
-        anchor = next(iter(MUTANTS.values()))[1]
-        verdict, test, dt = run_one("unmutated", anchor, anchor, out_dir)
+        anchor = next(iter(HCRL_MUTANTS.values()))[1]
+        verdict, test, dt = run_one("unmutated", anchor, anchor, out_dir, tests=a.tests)
         if verdict != "SURVIVED":
             sys.exit(f"the fast tests fail on an unmutated copy ({test}, {dt:.0f} s): fix that first")
         print(f"unmutated copy: the fast tests pass ({test}, {dt:.0f} s)", flush=True)
-        for name, (what, old, new) in MUTANTS.items():
-            if a.only and name not in a.only:
-                continue
-            verdict, test, dt = run_one(name, old, new, out_dir)
-            lines.append(f"| `{name}` | {what} | {verdict} | `{test}` | {dt:.0f} |")
+        for name, (what, old, new, file) in chosen.items():
+            verdict, test, dt = run_one(name, old, new, out_dir, file, a.tests)
+            lines.append(f"| `{name}` | {file}: {what} | {verdict} | `{test}` | {dt:.0f} |")
             print(lines[-1], flush=True)
     if a.out:
         open(a.out, "w").write("\n".join(lines) + "\n")
