@@ -2312,6 +2312,30 @@ def test_region_codes_anchors_and_nowhere():
     assert built("ant_region_embed").codes.max() < 0.9  # a real embedding, not a one-hot
 
 
+def test_region_with_goal_puts_the_target_where_the_goal_is_read_back(monkeypatch):
+    """with_goal(state, g) for every code g and the zero goal: the target goes to g's region's
+    anchor, or to `nowhere` for the zero goal, and the commanded goal read back from it
+    (_commanded_goal) is g itself; the rest of the state is left as it was. (The physics is
+    stood in for: only where the target is put is tested here.)"""
+    for name in REGION_TASKS:
+        env = built(name)
+        monkeypatch.setattr(env, "pipeline_init", lambda q, qd: types.SimpleNamespace(q=q, qd=qd))
+        monkeypatch.setattr(env, "_state", lambda ps: ps)
+        q = jnp.arange(env.sys.q_size(), dtype=jnp.float32)
+        state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(q=q, qd=-q))
+        goals = np.concatenate([np.asarray(env.codes), np.zeros((1, env.goal_dim), np.float32)])
+        places = np.concatenate([np.asarray(env.anchors), [env.nowhere]])
+        for g, place in zip(goals, places):
+            ps = env.with_goal(state, jnp.asarray(g))
+            np.testing.assert_array_equal(np.asarray(ps.q[env.goal_qpos]), place, name)
+            np.testing.assert_array_equal(np.asarray(env._commanded_goal(ps)), g, name)
+            rest = np.ones(len(q), bool)
+            rest[env.goal_qpos] = False
+            np.testing.assert_array_equal(np.asarray(ps.q)[rest], np.asarray(q)[rest], name)
+            np.testing.assert_array_equal(np.asarray(ps.qd), -np.asarray(q), name)
+        monkeypatch.undo()
+
+
 def region_buffer(env, steps=120, num_envs=3, cap=90, seed=0):
     """Replay rows of a region task without physics: episodes of 1-14 steps, each with one
     commanded region; torso xy random (region_points) and next_obs's torso elsewhere at random;
