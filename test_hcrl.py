@@ -911,6 +911,45 @@ def test_maze_broadphase_keeps_every_contact_that_touches(name):
     assert wall_contacts > len(xs.pos) / 4 and corners > len(xs.pos) / 100, (wall_contacts, corners)
 
 
+@pytest.mark.parametrize("name", sorted(n for n in envs.REGISTRY if envs.has_maze(n)))
+def test_maze_pair_limit_holds_every_wall_a_geom_can_reach(name):
+    """Maze.pair_limit against a count by brute force, for every maze. MJX's broadphase keeps,
+    per collision function, the K pairs whose bare bounding spheres have the smallest gap; a pair
+    can touch only while that gap is under its two margins, so every pair ranked before it has a
+    gap under the largest margin sum, 2 m. K must therefore hold, at any one moment, every pair
+    of two moving geoms and, for each moving geom g, every wall whose centre lies within
+    r_g + r_wall + 2 m of g's centre. Counted here by placing g's centre on a fine grid over the
+    whole maze (horizontal distance only, which can only count more walls): the most walls at
+    any one point, at most g's own wall pairs, summed over g, plus the free pairs, is at most K."""
+    model = built(name).sys.mj_model
+    maze = built(name).maze
+    walls = np.array([model.geom(n).id for n in maze.wall_names()])
+    wall_xy = model.geom_pos[walls, :2]
+    m2 = 2 * float(np.max(model.geom_margin))
+    lo, hi = wall_xy.min(0) - maze.scale, wall_xy.max(0) + maze.scale
+    grid = np.stack(np.meshgrid(*(np.arange(a, b, maze.scale / 50) for a, b in zip(lo, hi)), indexing="ij"), -1).reshape(-1, 2)
+    near = np.linalg.norm(grid[:, None, :] - wall_xy[None, :, :], axis=-1)  # (points, walls)
+    limit = maze.pair_limit(model)
+    most = 0
+    for key, pairs in envs.mjx_collision._geom_groups(model).items():
+        if set(key.types) & envs.mjx_collision._GEOM_NO_BROADPHASE:
+            continue
+        free, movers = 0, {}
+        for g1, g2, _ in pairs:
+            if g1 in walls or g2 in walls:
+                g, w = (g2, g1) if g1 in walls else (g1, g2)
+                movers.setdefault(g, []).append(int(np.flatnonzero(walls == w)[0]))
+            else:
+                free += 1
+        need = free
+        for g, own in movers.items():
+            reach = model.geom_rbound[g] + model.geom_rbound[walls[own]] + m2
+            need += int(np.max(np.sum(near[:, own] < reach, axis=1)))
+        assert need <= limit, (key.types, need, limit)
+        most = max(most, need)
+    assert most > 0  # the walls meet some moving geom
+
+
 def test_unknown_env_lists_valid_names():
     with pytest.raises(ValueError, match="point_mass"):
         envs.make_env("no_such_env")
