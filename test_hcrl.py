@@ -60,6 +60,7 @@ jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__fi
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
 import pytest  # noqa: E402
@@ -911,18 +912,30 @@ def test_maze_broadphase_keeps_every_contact_that_touches(name):
     assert wall_contacts > len(xs.pos) / 4 and corners > len(xs.pos) / 100, (wall_contacts, corners)
 
 
-@pytest.mark.parametrize("name", sorted(n for n in envs.REGISTRY if envs.has_maze(n)))
+def loose_boxes_in_a_maze():
+    """A model for which every term of Maze.pair_limit counts and none has slack: walls with a
+    2 x 2 block (so a geom's grown sphere can meet four at once, the lattice bound) and two loose
+    boxes on free joints, which meet the walls and each other in one collision function."""
+    maze = envs.Maze("# # # #\n# # # #\n# R G #\n# # # #", 4.0)
+    boxes = "".join(f'<body pos="{x} 4 1"><freejoint/><geom type="box" size="0.1 0.15 0.1" margin="0.05"/></body>'
+                    for x in (4, 5.5))
+    xml = (f'<mujoco><worldbody><geom type="plane" size="40 40 0.1"/>{"".join(maze.wall_geoms())}{boxes}'
+           '</worldbody></mujoco>')
+    return mujoco.MjModel.from_xml_string(xml), maze
+
+
+@pytest.mark.parametrize("name", sorted(n for n in envs.REGISTRY if envs.has_maze(n)) + ["loose_boxes"])
 def test_maze_pair_limit_holds_every_wall_a_geom_can_reach(name):
-    """Maze.pair_limit against a count by brute force, for every maze. MJX's broadphase keeps,
-    per collision function, the K pairs whose bare bounding spheres have the smallest gap; a pair
-    can touch only while that gap is under its two margins, so every pair ranked before it has a
-    gap under the largest margin sum, 2 m. K must therefore hold, at any one moment, every pair
-    of two moving geoms and, for each moving geom g, every wall whose centre lies within
+    """Maze.pair_limit against a count by brute force, for every maze and a maze with loose boxes
+    (pairs of two moving geoms beside wall pairs in one collision function). MJX's broadphase
+    keeps, per collision function, the K pairs whose bare bounding spheres have the smallest gap;
+    a pair can touch only while that gap is under its two margins, so every pair ranked before it
+    has a gap under the largest margin sum, 2 m. K must therefore hold, at any one moment, every
+    pair of two moving geoms and, for each moving geom g, every wall whose centre lies within
     r_g + r_wall + 2 m of g's centre. Counted here by placing g's centre on a fine grid over the
     whole maze (horizontal distance only, which can only count more walls): the most walls at
     any one point, at most g's own wall pairs, summed over g, plus the free pairs, is at most K."""
-    model = built(name).sys.mj_model
-    maze = built(name).maze
+    model, maze = loose_boxes_in_a_maze() if name == "loose_boxes" else (built(name).sys.mj_model, built(name).maze)
     walls = np.array([model.geom(n).id for n in maze.wall_names()])
     wall_xy = model.geom_pos[walls, :2]
     m2 = 2 * float(np.max(model.geom_margin))
@@ -930,7 +943,7 @@ def test_maze_pair_limit_holds_every_wall_a_geom_can_reach(name):
     grid = np.stack(np.meshgrid(*(np.arange(a, b, maze.scale / 50) for a, b in zip(lo, hi)), indexing="ij"), -1).reshape(-1, 2)
     near = np.linalg.norm(grid[:, None, :] - wall_xy[None, :, :], axis=-1)  # (points, walls)
     limit = maze.pair_limit(model)
-    most = 0
+    most, free_beside_walls = 0, False
     for key, pairs in envs.mjx_collision._geom_groups(model).items():
         if set(key.types) & envs.mjx_collision._GEOM_NO_BROADPHASE:
             continue
@@ -946,8 +959,11 @@ def test_maze_pair_limit_holds_every_wall_a_geom_can_reach(name):
             reach = model.geom_rbound[g] + model.geom_rbound[walls[own]] + m2
             need += int(np.max(np.sum(near[:, own] < reach, axis=1)))
         assert need <= limit, (key.types, need, limit)
-        most = max(most, need)
+        most, free_beside_walls = max(most, need), free_beside_walls or (free > 0 and len(movers) > 0)
     assert most > 0  # the walls meet some moving geom
+    assert free_beside_walls == (name == "loose_boxes")  # only the loose boxes test the free term
+    if name == "loose_boxes":
+        assert most == limit  # the bound is tight here: one pair fewer would drop one that can touch
 
 
 def test_unknown_env_lists_valid_names():
@@ -1092,7 +1108,6 @@ def test_split_agent_step_is_what_the_env_step_integrates():
 def test_arm_fingers_cannot_touch_within_their_limits():
     """The claim behind the arm's never_touching pair: the finger boxes are 2 * slide + 1 mm
     apart in any arm pose, so at the slides' lower limit 0 they still do not touch."""
-    import mujoco
     env = envs.make_env("arm_push_easy")
     m = env.sys.mj_model
     d = mujoco.MjData(m)
@@ -2339,8 +2354,8 @@ def test_region_success_is_inside_the_commanded_region(name, seed):
 
 def test_region_codes_anchors_and_nowhere():
     """Every code names its own region; each region's anchor (where the target sits) is inside
-    it and `nowhere` (the zero goal's target) inside none; embed's codes are unit vectors and
-    not one-hot."""
+    it, where the docstring puts it, and `nowhere` (the zero goal's target) inside none; embed's
+    codes are unit vectors and not one-hot."""
     for name in REGION_TASKS:
         env = built(name)
         np.testing.assert_array_equal(np.asarray(env.region_of(jnp.asarray(env.codes))), np.arange(env.num_regions))
@@ -2349,6 +2364,9 @@ def test_region_codes_anchors_and_nowhere():
         np.testing.assert_allclose(np.linalg.norm(env.codes, axis=1), 1.0, rtol=1e-6)
         assert int(env.region_of(jnp.zeros(env.goal_dim))) == -1
     assert built("ant_region_embed").codes.max() < 0.9  # a real embedding, not a one-hot
+    # where the docstrings put the targets: a disc's centre, a room's first cell (row-major)
+    np.testing.assert_allclose(built("ant_region").anchors, DISC_CENTRES, atol=1e-5)
+    np.testing.assert_array_equal(built("ant_u_maze_room").anchors, [4.0 * np.array(c[0]) for _, c in sorted(U_MAZE_ROOMS.items())])
 
 
 def test_region_with_goal_puts_the_target_where_the_goal_is_read_back(monkeypatch):
