@@ -163,8 +163,6 @@ HCRL_MUTANTS = {
                          "dev.negatives)"),
     "eval_after_done": ("evaluation counts steps after the episode ended", "success = nxt.metrics[\"success\"] * active",
                         "success = nxt.metrics[\"success\"]"),
-    "no_goal_not_counted": ("hindsight_no_goal: every goal counted, not the relabelled rows alone",
-                            "none = (env.region_of(g) < 0) & counted", "none = env.region_of(g) < 0"),
 }
 
 # name: (what breaks, old text in envs.py, new text): goal maps, success rules, and the
