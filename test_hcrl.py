@@ -930,15 +930,15 @@ def test_maze_pair_limit_holds_every_wall_a_geom_can_reach(name):
     (pairs of two moving geoms beside wall pairs in one collision function). MJX's broadphase
     keeps, per collision function, the K pairs whose bare bounding spheres have the smallest gap;
     a pair can touch only while that gap is under its two margins, so every pair ranked before it
-    has a gap under the largest margin sum, 2 m. K must therefore hold, at any one moment, every
+    has a gap under twice the largest margin, M. K must therefore hold, at any one moment, every
     pair of two moving geoms and, for each moving geom g, every wall whose centre lies within
-    r_g + r_wall + 2 m of g's centre. Counted here by placing g's centre on a fine grid over the
+    r_g + r_wall + M of g's centre. Counted here by placing g's centre on a fine grid over the
     whole maze (horizontal distance only, which can only count more walls): the most walls at
     any one point, at most g's own wall pairs, summed over g, plus the free pairs, is at most K."""
     model, maze = loose_boxes_in_a_maze() if name == "loose_boxes" else (built(name).sys.mj_model, built(name).maze)
     walls = np.array([model.geom(n).id for n in maze.wall_names()])
     wall_xy = model.geom_pos[walls, :2]
-    m2 = 2 * float(np.max(model.geom_margin))
+    margins = 2 * float(np.max(model.geom_margin))  # M
     lo, hi = wall_xy.min(0) - maze.scale, wall_xy.max(0) + maze.scale
     grid = np.stack(np.meshgrid(*(np.arange(a, b, maze.scale / 50) for a, b in zip(lo, hi)), indexing="ij"), -1).reshape(-1, 2)
     near = np.linalg.norm(grid[:, None, :] - wall_xy[None, :, :], axis=-1)  # (points, walls)
@@ -956,7 +956,7 @@ def test_maze_pair_limit_holds_every_wall_a_geom_can_reach(name):
                 free += 1
         need = free
         for g, own in movers.items():
-            reach = model.geom_rbound[g] + model.geom_rbound[walls[own]] + m2
+            reach = model.geom_rbound[g] + model.geom_rbound[walls[own]] + margins
             need += int(np.max(np.sum(near[:, own] < reach, axis=1)))
         assert need <= limit, (key.types, need, limit)
         most, free_beside_walls = max(most, need), free_beside_walls or (free > 0 and len(movers) > 0)
@@ -2382,12 +2382,12 @@ def test_region_with_goal_puts_the_target_where_the_goal_is_read_back(monkeypatc
         state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(q=q, qd=-q))
         goals = np.concatenate([np.asarray(env.codes), np.zeros((1, env.goal_dim), np.float32)])
         places = np.concatenate([np.asarray(env.anchors), [env.nowhere]])
+        rest = np.ones(len(q), bool)
+        rest[env.goal_qpos] = False
         for g, place in zip(goals, places):
             ps = env.with_goal(state, jnp.asarray(g))
             np.testing.assert_array_equal(np.asarray(ps.q[env.goal_qpos]), place, name)
             np.testing.assert_array_equal(np.asarray(env._commanded_goal(ps)), g, name)
-            rest = np.ones(len(q), bool)
-            rest[env.goal_qpos] = False
             np.testing.assert_array_equal(np.asarray(ps.q)[rest], np.asarray(q)[rest], name)
             np.testing.assert_array_equal(np.asarray(ps.qd), -np.asarray(q), name)
         monkeypatch.undo()
