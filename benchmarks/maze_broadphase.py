@@ -57,7 +57,7 @@ def main():
             for n in a.num_envs:
                 info, roll, es = throughput.prepare_ceiling(task, env.backend, n, env=env)
                 row = {**throughput.measure_ceiling(info, roll, es, repeats=a.repeats), "model": model,
-                       "ncon": int(envs.mjx.make_data(env.sys)._impl.ncon), "device": str(jax.devices()[0].device_kind),
+                       "ncon": int(envs.mjx.make_data(env.sys)._impl.ncon),
                        "versions": hcrl.versions(), "date": time.strftime("%Y-%m-%d")}
                 if model == "broadphase" and floor is not None:
                     row["obs_drift_vs_all_walls"] = {m: float(cull[m - 1]) for m in marks}
