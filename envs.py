@@ -17,7 +17,8 @@ auto-reset and vmap live in hcrl.py, so a task is a pure function of (rng) and (
 Top to bottom: the base classes and `Physics` (how one backend runs a family); the point mass;
 the maze layouts (and rooms); the families (ant, humanoid, cheetah, reacher, pusher, Franka arm),
 each with its MJCF builder, its physics table and its tasks, the ant's followed by the tasks
-whose goal is a region (`RegionGoals`); the registry (`make_env`); rendering.
+whose goal is a region (`RegionGoals`: the ant's, and the point mass's for CPU-sized
+experiments); the registry (`make_env`); rendering.
 """
 
 from __future__ import annotations
@@ -327,6 +328,7 @@ class PointMass(GoalEnv):
     episode_length = 50
     energy = "norm"
     dt = 0.1
+    bound = 1.5  # the walls of the arena: |x|, |y| <= bound
     backend = default_backend = "analytic"
     physics = {"analytic": None, "mjx": None}  # no engine: either name means the step below
 
@@ -345,7 +347,7 @@ class PointMass(GoalEnv):
 
     def _step_physics(self, ps, action):
         vel = 0.7 * ps["vel"] + 0.3 * jnp.clip(action, -1.0, 1.0)  # damped, top speed 1
-        pos = jnp.clip(ps["pos"] + self.dt * 4.0 * vel, -1.5, 1.5)
+        pos = jnp.clip(ps["pos"] + self.dt * 4.0 * vel, -self.bound, self.bound)
         return {"pos": pos, "vel": vel, "goal": ps["goal"]}
 
     def _obs(self, ps):
@@ -846,8 +848,9 @@ class AntPush(AntBase):
 
 
 # ---------------------------------------------------------------------------------------
-# Goals that are not states: the ant walks into a region (a disc, a maze room); a goal is the
-# region's code, and the goal map sends a state to the code of the region holding the torso.
+# Goals that are not states: the ant (or a point mass) walks into a region (a disc, a maze
+# room); a goal is the region's code, and the goal map sends a state to the code of the region
+# holding the torso.
 # ---------------------------------------------------------------------------------------
 class RegionGoals(GoalEnv):
     """Goals that are regions of the plane, read at the state's xy (`goal_indices`), each named
@@ -916,14 +919,39 @@ class RegionGoals(GoalEnv):
         """The anchor of a region drawn uniformly: the target's xy at reset."""
         return jnp.asarray(self.anchors)[jax.random.randint(rng, (), 0, self.num_regions)]
 
+    def _target(self, ps) -> jax.Array:
+        """The target's xy: a body on two slide joints (the ant tasks)."""
+        return ps.q[self.goal_qpos]
+
+    def _with_target(self, ps, xy):
+        return self.pipeline_init(ps.q.at[self.goal_qpos].set(xy), ps.qd)
+
     def _commanded_goal(self, ps) -> jax.Array:
-        return self.region_code(ps.q[self.goal_qpos])
+        return self.region_code(self._target(ps))
 
     def with_goal(self, state, goal):
         k = self.region_of(goal)
         target = jnp.where(k >= 0, jnp.asarray(self.anchors)[jnp.maximum(k, 0)], jnp.asarray(self.nowhere))
-        ps = state.pipeline_state
-        return self._state(self.pipeline_init(ps.q.at[self.goal_qpos].set(target), ps.qd))
+        return self._state(self._with_target(state.pipeline_state, target))
+
+
+def ring(radius: float, k: int = 8) -> np.ndarray:
+    """(k, 2) float32: k points evenly spaced on a circle about the origin, the first on +x."""
+    angle = 2 * np.pi * np.arange(k) / k
+    return (radius * np.stack([np.cos(angle), np.sin(angle)], -1)).astype(np.float32)
+
+
+class DiscRegions(RegionGoals):
+    """Regions that are discs of radius `region_radius` centred at the anchors."""
+
+    region_radius: float
+
+    def region_mask(self, xy):
+        return jnp.linalg.norm(xy[..., None, :] - jnp.asarray(self.anchors), axis=-1) < self.region_radius
+
+    def region_distance(self, xy):
+        d = jnp.linalg.norm(xy[..., None, :] - jnp.asarray(self.anchors), axis=-1)
+        return jnp.maximum(d - self.region_radius, 0.0)
 
 
 # Eight unit vectors of R^8 drawn once (np.random.default_rng(0).normal, each row normalised)
@@ -942,7 +970,7 @@ REGION_EMBED_CODES = np.array([
 REGION_EMBED_CODES = (REGION_EMBED_CODES / np.linalg.norm(REGION_EMBED_CODES, axis=1, keepdims=True)).astype(np.float32)
 
 
-class AntRegion(RegionGoals, Ant):
+class AntRegion(DiscRegions, Ant):
     """`ant_region`: walk the torso into one of 8 discs 10 m away; the goal names a disc, it is
     not a point of the state.
 
@@ -960,16 +988,8 @@ class AntRegion(RegionGoals, Ant):
     name = "ant_region"
     ring_radius, region_radius = 10.0, 2.0
     codes = np.eye(8, dtype=np.float32)
-    anchors = (ring_radius * np.stack([np.cos(2 * np.pi * np.arange(8) / 8),
-                                       np.sin(2 * np.pi * np.arange(8) / 8)], -1)).astype(np.float32)
+    anchors = ring(ring_radius)
     nowhere = (0.0, 0.0)  # the start, 8 m from every disc
-
-    def region_mask(self, xy):
-        return jnp.linalg.norm(xy[..., None, :] - jnp.asarray(self.anchors), axis=-1) < self.region_radius
-
-    def region_distance(self, xy):
-        d = jnp.linalg.norm(xy[..., None, :] - jnp.asarray(self.anchors), axis=-1)
-        return jnp.maximum(d - self.region_radius, 0.0)
 
     def _reset_physics(self, rng):
         k_init, k_goal = jax.random.split(rng)
@@ -992,6 +1012,58 @@ class AntRegionEmbed(AntRegion):
 
     name = "ant_region_embed"
     codes = REGION_EMBED_CODES
+
+
+class PointMassRegion(DiscRegions, PointMass):
+    """`point_mass_region`: `ant_region` in miniature, for experiments a CPU can afford: steer the
+    point into one of 8 discs; the goal names a disc.
+
+    Observation (12): [0:2] position, [2:4] velocity, [4:12] goal: the commanded disc, one-hot.
+    Dynamics: `point_mass`'s, in an arena of |x|, |y| <= 4. Start: uniform in [-0.5, 0.5]^2, at
+    rest. Regions: K = 8 discs of radius 0.75 centred at 3 (cos 2 pi k / 8, sin 2 pi k / 8), 0.8
+    apart at their nearest, the start at least 1.5 from every rim; the commanded disc is drawn
+    uniformly at reset. Uniform random actions (the first policy's) put 36% of episodes in some
+    disc at some step and 7% of their steps (a numpy simulation of these dynamics, 20,000
+    episodes), so most hindsight goals are "none" at first, as on ant_region, but not all.
+    Goal map: the one-hot of the disc holding the position, zero outside every disc. Success:
+    ||position - centre of the commanded disc|| < 0.75; dist: max(||position - centre|| - 0.75, 0)
+    (easy: dist < 0.3). Episode: 50 steps."""
+
+    name = "point_mass_region"
+    bound = 4.0
+    ring_radius, region_radius = 3.0, 0.75
+    codes = np.eye(8, dtype=np.float32)
+    anchors = ring(ring_radius)
+    nowhere = (0.0, 0.0)  # the middle of the start square
+
+    def _reset_physics(self, rng):
+        k_pos, k_goal = jax.random.split(rng)
+        pos = jax.random.uniform(k_pos, (2,), minval=-0.5, maxval=0.5)
+        return {"pos": pos, "vel": jnp.zeros(2), "goal": self._draw_target(k_goal)}
+
+    def _target(self, ps):
+        return ps["goal"]
+
+    def _with_target(self, ps, xy):
+        return {**ps, "goal": xy}
+
+    def _obs(self, ps):
+        return jnp.concatenate([ps["pos"], ps["vel"], self._commanded_goal(ps)])
+
+
+class PointMassRegionFar(PointMassRegion):
+    """`point_mass_region_far`: `point_mass_region` with discs that chance almost never reaches.
+
+    As `point_mass_region`, but an arena of |x|, |y| <= 5 and discs of radius 0.5 centred at 4
+    (cos 2 pi k / 8, sin 2 pi k / 8), 2.06 apart at their nearest, the start at least 2.8 from
+    every rim: uniform random actions put 4% of episodes in some disc at some step and 0.5% of
+    their steps (the same simulation), so nearly every hindsight goal is "none". Success:
+    ||position - centre|| < 0.5."""
+
+    name = "point_mass_region_far"
+    bound = 5.0
+    ring_radius, region_radius = 4.0, 0.5
+    anchors = ring(ring_radius)
 
 
 class MazeRooms:
@@ -2075,6 +2147,8 @@ class ArmGrasp(ArmBase):
 # ---------------------------------------------------------------------------------------
 REGISTRY: Dict[str, Callable[..., GoalEnv]] = {
     "point_mass": PointMass,
+    "point_mass_region": PointMassRegion,
+    "point_mass_region_far": PointMassRegionFar,
     "ant": Ant,
     "ant_random_start": AntRandomStart,
     "ant_ball": AntBall,
@@ -2184,7 +2258,7 @@ def render(env: GoalEnv, states, width: int = 240, height: int = 180) -> np.ndar
     """(T, H, W, 3) uint8 frames of a rollout of one env (`states` stacked over time).
     Raises RuntimeError when no OpenGL context can be made (set MUJOCO_GL=egl or osmesa)."""
     if isinstance(env, PointMass):
-        return _render_point_mass(states.pipeline_state, width, height)
+        return _render_point_mass(states.pipeline_state, width, height, env.bound, getattr(env, "region_radius", 0.1))
     model = env.sys.mj_model
     data = mujoco.MjData(model)
     try:
@@ -2207,15 +2281,17 @@ def render(env: GoalEnv, states, width: int = 240, height: int = 180) -> np.ndar
     return np.stack(frames)
 
 
-def _render_point_mass(ps, width, height) -> np.ndarray:
+def _render_point_mass(ps, width, height, bound, goal_radius) -> np.ndarray:
+    """The arena seen from above: the goal (a disc of the success radius) and the point."""
     pos, goal = np.asarray(ps["pos"]), np.asarray(ps["goal"])
     yy, xx = np.mgrid[0:height, 0:width]
-    to_px = lambda p: ((p[..., 0] + 1.5) / 3.0 * width, (1.5 - p[..., 1]) / 3.0 * height)  # noqa: E731
+    side = 2 * bound
+    to_px = lambda p: ((p[..., 0] + bound) / side * width, (bound - p[..., 1]) / side * height)  # noqa: E731
     frames = np.full((len(pos), height, width, 3), 255, np.uint8)
     for t in range(len(pos)):
-        for p, colour, r in ((goal[t], (40, 170, 60), 0.1), (pos[t], (40, 60, 200), 0.05)):
+        for p, colour, r in ((goal[t], (40, 170, 60), goal_radius), (pos[t], (40, 60, 200), bound / 30)):
             cx, cy = to_px(p)
-            frames[t][(xx - cx) ** 2 + (yy - cy) ** 2 <= (r / 3.0 * width) ** 2] = colour
+            frames[t][(xx - cx) ** 2 + (yy - cy) ** 2 <= (r / side * width) ** 2] = colour
     return frames
 
 

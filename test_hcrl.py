@@ -761,8 +761,11 @@ def env_probe(name):
             # far goal names the next region
             region = env.region_of(s0.obs[:, env.state_dim:])
             xy = jnp.asarray(env.anchors)[region] + 0.3
-            s0 = jax.lax.map(lambda s_xy: env._state(env.pipeline_init(
-                s_xy[0].pipeline_state.q.at[:2].set(s_xy[1]), s_xy[0].pipeline_state.qd)), (s0, xy))
+            if isinstance(env, envs.PointMass):  # its state is a dict
+                moved = lambda ps, xy: {**ps, "pos": xy}  # noqa: E731
+            else:
+                moved = lambda ps, xy: env.pipeline_init(ps.q.at[:2].set(xy), ps.qd)  # noqa: E731
+            s0 = jax.lax.map(lambda s_xy: env._state(moved(s_xy[0].pipeline_state, s_xy[1])), (s0, xy))
             ach = env.achieved_goal(s0.obs)
             far = jnp.asarray(env.codes)[(env.region_of(ach) + 1) % env.num_regions]
         else:
@@ -1057,7 +1060,7 @@ def test_split_agent_step_keeps_the_agent_step_and_the_rest_of_the_model():
     for name in sorted(envs.REGISTRY):
         own = envs.make_env(name)
         if not hasattr(own, "_n_frames"):
-            with pytest.raises(ValueError, match="--substeps: point_mass is analytic"):
+            with pytest.raises(ValueError, match=f"--substeps: {name} is analytic"):
                 envs.make_env(name, substeps=2)
             continue
         n = int(rng.choice([k for k in range(1, 51) if k != own._n_frames]))
@@ -2208,9 +2211,12 @@ def test_baseline_buffer_stores_pre_reset_next_obs_and_no_termination_on_time_li
 # Goals that are not states: the goal map, the region tasks' success rule, hindsight goals and
 # HER's reward through them, and a tiny run of each region task
 # ---------------------------------------------------------------------------------------
-REGION_TASKS = ("ant_region", "ant_region_embed", "ant_u_maze_room")
+REGION_TASKS = ("ant_region", "ant_region_embed", "ant_u_maze_room", "point_mass_region", "point_mass_region_far")
 # the region tasks' geometry as their docstrings state it, for the naive references below
-DISC_CENTRES = 10.0 * np.stack([np.cos(2 * np.pi * np.arange(8) / 8), np.sin(2 * np.pi * np.arange(8) / 8)], -1)
+RING = np.stack([np.cos(2 * np.pi * np.arange(8) / 8), np.sin(2 * np.pi * np.arange(8) / 8)], -1)
+DISCS = {"ant_region": (10.0, 2.0), "ant_region_embed": (10.0, 2.0),  # (ring radius, disc radius)
+         "point_mass_region": (3.0, 0.75), "point_mass_region_far": (4.0, 0.5)}
+DISC_CENTRES = 10.0 * RING  # ant_region's
 U_MAZE_ROOMS = {0: [(1, 2), (1, 3)], 1: [(2, 3), (3, 3)], 2: [(3, 1), (3, 2)]}  # cells (row, column), 4 m
 
 
@@ -2222,8 +2228,9 @@ def built(name):
 
 def reference_region(name, x, y):
     """The region holding (x, y), one point at a time by the docstring's geometry; -1: none."""
-    if name.startswith("ant_region"):  # discs of radius 2
-        return next((k for k, (cx, cy) in enumerate(DISC_CENTRES) if math.hypot(x - cx, y - cy) < 2.0), -1)
+    if name in DISCS:
+        ring, r = DISCS[name]
+        return next((k for k, (cx, cy) in enumerate(ring * RING) if math.hypot(x - cx, y - cy) < r), -1)
     for k, cells in U_MAZE_ROOMS.items():  # cells [4i - 2, 4i + 2) x [4j - 2, 4j + 2)
         if any(4 * i - 2 <= x < 4 * i + 2 and 4 * j - 2 <= y < 4 * j + 2 for i, j in cells):
             return k
@@ -2231,18 +2238,21 @@ def reference_region(name, x, y):
 
 
 def reference_region_distance(name, x, y, k):
-    if name.startswith("ant_region"):
-        return max(math.hypot(x - DISC_CENTRES[k][0], y - DISC_CENTRES[k][1]) - 2.0, 0.0)
+    if name in DISCS:
+        ring, r = DISCS[name]
+        return max(math.hypot(x - ring * RING[k][0], y - ring * RING[k][1]) - r, 0.0)
     return min(math.hypot(max(abs(x - 4 * i) - 2, 0), max(abs(y - 4 * j) - 2, 0)) for i, j in U_MAZE_ROOMS[k])
 
 
 def region_points(env, rng, n):
-    """Torso xy: half uniform over the task's extent, half within 2.4 of a random region's
-    anchor (inside and just outside a disc; across the edges of a room's cell)."""
-    lo, hi = (-14.0, 14.0) if env.name.startswith("ant_region") else (-3.0, 19.0)
+    """Torso xy: half uniform over the task's extent, half within 1.2 region radii (a disc's;
+    half a room cell's side, 2) of a random region's anchor (inside and just outside a disc;
+    across the edges of a room's cell)."""
+    ring, r = DISCS.get(env.name, (None, 2.0))
+    lo, hi = (-ring - 2 * r, ring + 2 * r) if ring else (-3.0, 19.0)
     near = np.asarray(env.anchors)[rng.integers(env.num_regions, size=n - n // 2)]
     uniform = rng.uniform(lo, hi, (n // 2, 2))
-    return np.concatenate([uniform, near + rng.uniform(-2.4, 2.4, near.shape)]).astype(np.float32)
+    return np.concatenate([uniform, near + rng.uniform(-1.2 * r, 1.2 * r, near.shape)]).astype(np.float32)
 
 
 def region_obs(env, xy, k_goal, rng):
@@ -2365,8 +2375,32 @@ def test_region_codes_anchors_and_nowhere():
         assert int(env.region_of(jnp.zeros(env.goal_dim))) == -1
     assert built("ant_region_embed").codes.max() < 0.9  # a real embedding, not a one-hot
     # where the docstrings put the targets: a disc's centre, a room's first cell (row-major)
-    np.testing.assert_allclose(built("ant_region").anchors, DISC_CENTRES, atol=1e-5)
+    for name, (ring, _) in DISCS.items():
+        np.testing.assert_allclose(built(name).anchors, ring * RING, atol=1e-5, err_msg=name)
     np.testing.assert_array_equal(built("ant_u_maze_room").anchors, [4.0 * np.array(c[0]) for _, c in sorted(U_MAZE_ROOMS.items())])
+
+
+@pytest.mark.parametrize("name,ever,steps", [("point_mass_region", 0.36, 0.07), ("point_mass_region_far", 0.04, 0.005)])
+def test_point_mass_regions_are_as_rare_by_chance_as_their_docstrings_say(name, ever, steps):
+    """Under uniform random actions (a fresh policy's), the share of episodes that enter some
+    disc at some step, and of their steps spent in one, are the docstring's figures (within
+    the sampling error of 2,000 episodes and rounding): what makes most hindsight goals "none"
+    at first, the condition of the experiment. Every start lies in no disc."""
+    env = built(name)
+
+    @jax.jit
+    def rollout(key):
+        k_reset, k_act = jax.random.split(key)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, 2000))
+        acts = jax.random.uniform(k_act, (env.episode_length, 2000, 2), minval=-1.0, maxval=1.0)
+        _, obs = jax.lax.scan(lambda s, a: (jax.vmap(env.step)(s, a),) * 2, s0, acts)
+        return s0.obs, obs.obs
+
+    start, obs = rollout(jax.random.PRNGKey(0))
+    in_disc = np.asarray(env.region_of(env.achieved_goal(obs))) >= 0  # (T, episodes)
+    assert not np.any(np.asarray(env.region_of(env.achieved_goal(start))) >= 0)
+    assert in_disc.any(0).mean() == pytest.approx(ever, rel=0.15)
+    assert in_disc.mean() == pytest.approx(steps, rel=0.15)
 
 
 def test_region_with_goal_puts_the_target_where_the_goal_is_read_back(monkeypatch):
@@ -2376,20 +2410,25 @@ def test_region_with_goal_puts_the_target_where_the_goal_is_read_back(monkeypatc
     stood in for: only where the target is put is tested here.)"""
     for name in REGION_TASKS:
         env = built(name)
-        monkeypatch.setattr(env, "pipeline_init", lambda q, qd: types.SimpleNamespace(q=q, qd=qd))
         monkeypatch.setattr(env, "_state", lambda ps: ps)
-        q = jnp.arange(env.sys.q_size(), dtype=jnp.float32)
-        state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(q=q, qd=-q))
+        if isinstance(env, envs.PointMass):  # a dict: the point, its velocity, the target's xy
+            ps0 = {"pos": jnp.array([0.3, -0.2]), "vel": jnp.array([0.1, 0.2]), "goal": jnp.array([9.0, 9.0])}
+            target, rest = (lambda ps: ps["goal"]), (lambda ps: (ps["pos"], ps["vel"]))
+        else:  # a body on slide joints at goal_qpos
+            monkeypatch.setattr(env, "pipeline_init", lambda q, qd: types.SimpleNamespace(q=q, qd=qd))
+            q = jnp.arange(env.sys.q_size(), dtype=jnp.float32)
+            ps0 = types.SimpleNamespace(q=q, qd=-q)
+            keep = np.ones(len(q), bool)
+            keep[env.goal_qpos] = False
+            target, rest = (lambda ps: ps.q[env.goal_qpos]), (lambda ps: (ps.q[keep], ps.qd))  # noqa: B023
         goals = np.concatenate([np.asarray(env.codes), np.zeros((1, env.goal_dim), np.float32)])
         places = np.concatenate([np.asarray(env.anchors), [env.nowhere]])
-        rest = np.ones(len(q), bool)
-        rest[env.goal_qpos] = False
         for g, place in zip(goals, places):
-            ps = env.with_goal(state, jnp.asarray(g))
-            np.testing.assert_array_equal(np.asarray(ps.q[env.goal_qpos]), place, name)
+            ps = env.with_goal(types.SimpleNamespace(pipeline_state=ps0), jnp.asarray(g))
+            np.testing.assert_array_equal(np.asarray(target(ps)), place, name)
             np.testing.assert_array_equal(np.asarray(env._commanded_goal(ps)), g, name)
-            np.testing.assert_array_equal(np.asarray(ps.q)[rest], np.asarray(q)[rest], name)
-            np.testing.assert_array_equal(np.asarray(ps.qd), -np.asarray(q), name)
+            for now, before in zip(rest(ps), rest(ps0)):
+                np.testing.assert_array_equal(np.asarray(now), np.asarray(before), name)
         monkeypatch.undo()
 
 
@@ -2511,22 +2550,28 @@ def test_every_algo_fits_a_goal_space_that_is_not_the_state_slice(algo_args):
     ("ant_region", []),  # hcrl on hindsight goals (--goal-sampling future)
     ("ant_region_embed", ["--goal-sampling", "fixed"]),
     ("ant_u_maze_room", ["--algo", "crl"]),
+    ("point_mass_region", ["--algo", "crl"]),
+    ("point_mass_region_far", ["--goal-sampling", "fixed"]),
 ])
 def test_region_tasks_train_end_to_end(tmp_path, task, extra):
     """Each region task trains and evaluates through the CLI at TINY's sizes on its default
     physics; the evaluation's distance is finite (every commanded goal names a region). A run
     compiles the ant's physics four times (init, prefill, epoch, evaluation): 45-95 s of CPU
-    each, so the default suite runs ant_region's, and the other two (whose every algorithm is
-    traced above, and whose maps are checked without physics) run with HCRL_ALL_ENVS=1."""
-    if task != "ant_region" and not os.environ.get("HCRL_ALL_ENVS"):
+    each, so the default suite runs ant_region's and the point masses' (analytic: seconds), and
+    the other two (whose every algorithm is traced above, and whose maps are checked without
+    physics) run with HCRL_ALL_ENVS=1."""
+    if task in ("ant_region_embed", "ant_u_maze_room") and not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("a region task's CLI run beyond ant_region's: set HCRL_ALL_ENVS=1")
     summary, rows, on_disk = run_cli(tmp_path, "--env", task, *extra)
     assert on_disk["status"] == "done" and on_disk["config"]["env"] == task and len(rows) == 2
-    assert on_disk["config"]["backend"] == envs.default_backend(task) == "spring"
+    assert on_disk["config"]["backend"] == envs.default_backend(task) == (
+        "analytic" if task.startswith("point_mass") else "spring")
     for key in ("sampled_success_rate", "deterministic_success_rate", "sampled_final_dist", "deterministic_final_dist"):
         assert np.isfinite(float(rows[-1][key])), key
     assert 0.0 <= float(rows[-1]["sampled_success_rate"]) <= 1.0
     # TINY's 10-step episodes end metres from any region (the start is in none), so every
     # hindsight goal is the zero goal
-    if "--goal-sampling" not in extra:
+    if "--goal-sampling" not in extra and task.startswith("ant"):
         assert float(rows[-1]["hindsight_no_goal"]) == 1.0
+    elif "--goal-sampling" not in extra:  # a point mass may reach a disc in 10 steps
+        assert 0.0 <= float(rows[-1]["hindsight_no_goal"]) <= 1.0

@@ -192,6 +192,7 @@ class Table:
     figures: Tuple[Figure, ...]
     targets: Tuple[int, ...]  # env steps at which the tables report success
     earlier: Tuple[Earlier, ...] = ()
+    machine: str = "GPU"  # what the rows train on, as the tables name their time
 
     def __post_init__(self):
         ids = [r.id for r in self.rows]
@@ -335,7 +336,28 @@ def short_table() -> Table:
     return Table("short", tuple(short(r) for r in paper.rows), paper.figures, (1_000, 1_500, 2_000))
 
 
-TABLES = {"paper": paper_table, "tiny": tiny_table, "short": short_table}
+def pilot_table() -> Table:
+    """The abstract-goal experiment in miniature, sized for a 2-core CPU: point_mass_region (and
+    its far variant, whose discs chance almost never reaches) at the paper's sizes otherwise
+    (256 envs, batch 256, Table 1), 50-step episodes, 1.5M env steps, 5 seeds in one group.
+    Its results are benchmarks/results/pilot; its tables go into REPRODUCTION.md beside the
+    paper-config experiment's."""
+    pilot = ("--total-env-steps", "1500000", "--num-evals", "15")
+    lines = (("hcrl", "HCRL (future)"), ("crl", "CRL"), ("hcrl_fixed", "HCRL (fixed)"))
+    order = [("point_mass_region", "hcrl"), ("point_mass_region", "crl"), ("point_mass_region_far", "crl"),
+             ("point_mass_region", "hcrl_fixed"), ("point_mass_region_far", "hcrl"),
+             ("point_mass_region_far", "hcrl_fixed")]
+    rows = tuple(Row(t, v, ("--env", t) + VARIANTS[v] + pilot, group=5) for t, v in order)
+    paper = next(f for f in paper_table().figures if f.name == "abstract")
+    figure = dataclasses.replace(
+        paper, name="abstract_pilot", lines=lines, tasks=("point_mass_region", "point_mass_region_far"),
+        title="Goals that are not states, on a CPU: a point mass and 8 discs (a pilot, not the paper config)")
+    return Table("pilot", rows, (figure,), (500_000, 1_000_000, 1_500_000), machine="CPU")
+
+
+TABLES = {"paper": paper_table, "tiny": tiny_table, "short": short_table, "pilot": pilot_table}
+# where a table's results and tables live unless --results / --doc say otherwise (None: they must)
+HOMES = {"paper": (RESULTS, DOC), "pilot": (REPO / "benchmarks" / "results" / "pilot", DOC)}
 
 
 # =========================================================================================
@@ -1249,7 +1271,7 @@ def mark_labels(table: Table) -> List[str]:
 def figure_block(table: Table, fig: Figure, results: Path) -> str:
     ts = mark_labels(table)
     head = (["task", "line", "seeds", "state"] + [f"sampled {t}" for t in ts] + [f"tanh(mean) {t}" for t in ts]
-            + ["evals at (env steps)", "GPU s", "card"])
+            + ["evals at (env steps)", f"{table.machine} s", "card"])
     out = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 4 + ["---:"] * (2 * len(ts) + 2) + ["---"]) + "|"]
     total, done, lost = 0.0, 0, []
     for task in fig.tasks:
@@ -1265,7 +1287,7 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
             lost += [(task, label, row, f) for f in res.lost if f.summary is not None]
     n = len(fig.tasks) * len(fig.lines)
     out.append("")
-    out.append(f"{done} of {n} rows done; GPU time of this figure's rows: {total / 60:.1f} min, lost runs "
+    out.append(f"{done} of {n} rows done; {table.machine} time of this figure's rows: {total / 60:.1f} min, lost runs "
                "included (a row that serves several figures counts in each).")
     if fig.name == "fig6":
         row = table.row(fig.tasks[0], fig.lines[0][0])
@@ -1607,11 +1629,12 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--table", choices=sorted(TABLES), default="paper",
-                   help="the experiments: the paper's; tiny: point_mass rows for the selftest; short: the "
-                        "paper's rows at tiny sizes and 2000 env steps, to show that a row trains")
-    p.add_argument("--results", help=f"results folder (default: {RESULTS.relative_to(REPO)}; "
-                   "--table tiny needs its own)")
-    p.add_argument("--doc", help=f"the tables' file (default: {DOC.name}; for --table tiny, in --results)")
+                   help="the experiments: the paper's; pilot: the abstract-goal experiment on point_mass_region, "
+                        "sized for a CPU; tiny: point_mass rows for the selftest; short: the paper's rows at tiny "
+                        "sizes and 2000 env steps, to show that a row trains")
+    p.add_argument("--results", help=f"results folder (default: {RESULTS.relative_to(REPO)}, for --table pilot "
+                   f"{HOMES['pilot'][0].relative_to(REPO)}; --table tiny and short need their own)")
+    p.add_argument("--doc", help=f"the tables' file (default: {DOC.name}; for --table tiny and short, in --results)")
     sub = p.add_subparsers(dest="cmd", required=True)
     gs = argparse.ArgumentParser(add_help=False)
     gs.add_argument("--group-size", type=at_least_one, help="seeds per group, every row (default: each row's estimate "
@@ -1644,10 +1667,11 @@ def main(argv=None) -> int:
     sub.add_parser("selftest", help="the cycle on point_mass with the tiny table, in a temporary folder")
     a = p.parse_args(argv)
     table = TABLES[a.table]()
-    if a.table != "paper" and a.cmd != "selftest" and a.results is None:
-        p.error(f"--table {a.table} needs --results DIR (the repo's results folder is the paper's)")
-    a.results = a.results or str(RESULTS)
-    a.doc = a.doc or str(DOC if a.table == "paper" else Path(a.results) / "REPRODUCTION.md")
+    home = HOMES.get(a.table)
+    if home is None and a.cmd != "selftest" and a.results is None:
+        p.error(f"--table {a.table} needs --results DIR (the repo's results folders are the paper's and the pilot's)")
+    a.results = a.results or str(home[0] if home else RESULTS)
+    a.doc = a.doc or str(home[1] if home else Path(a.results) / "REPRODUCTION.md")
     return {"list": cmd_list, "run": cmd_run, "ingest": cmd_ingest, "plot": cmd_plot, "table": cmd_table,
             "tsne": cmd_tsne, "selftest": cmd_selftest}[a.cmd](a, table)
 
