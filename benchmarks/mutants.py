@@ -203,7 +203,7 @@ ENVS_MUTANTS = {
                               "self.anchors = np.stack([self.cell_xy[len(self.cell_room) - 1 - np.argmax(self.cell_room[::-1] == k)]"),
     "point_region_target_kept": ("point_mass_region: with_goal leaves the target where it was",
                                  'return {**ps, "goal": xy}', "return ps"),
-    "point_arena_fixed": ("point_mass_region: the arena point_mass's |x|, |y| <= 1.5, not the task's",
+    "point_arena_fixed": ("point_mass_region: point_mass's arena (a square of side 3), not the task's (side 8)",
                           "-self.bound, self.bound)", "-1.5, 1.5)"),
     "point_region_start_wide": ("point_mass_region: starts drawn over [-2.5, 2.5]^2, some inside a disc",
                                 "(2,), minval=-0.5, maxval=0.5)", "(2,), minval=-2.5, maxval=2.5)"),
