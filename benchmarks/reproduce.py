@@ -1139,7 +1139,9 @@ def cmd_plot(a, table: Table) -> int:
     import matplotlib.pyplot as plt
 
     results = Path(a.results)
-    xmax = max(r.total for r in table.rows)
+    # the planned length, or the last evaluation where a run went past it (hcrl.py runs whole epochs)
+    xmax = max([r.total for r in table.rows] + [float(d["env_steps"]) for r in table.rows
+                                                 for d in RowResults(r, results).progress()])
     scale, unit = (1e6, "millions") if xmax >= 1e6 else (1e3, "thousands")
     xmax = 1.02 * xmax / scale
     for fig in table.figures:
@@ -1204,8 +1206,13 @@ def cmd_plot(a, table: Table) -> int:
 # =========================================================================================
 # TABLE: REPRODUCTION.md's tables, between markers; the claims and verdicts stay hand-written
 # =========================================================================================
-def begin(fig: str) -> str:
-    return f"<!-- BEGIN {fig}: written by `python benchmarks/reproduce.py table`; edits inside are lost -->"
+def command(table: Table, verb: str) -> str:
+    """The harness command that does `verb` for this table."""
+    return f"python benchmarks/reproduce.py {'' if table.name == 'paper' else f'--table {table.name} '}{verb}"
+
+
+def begin(table: Table, fig: str) -> str:
+    return f"<!-- BEGIN {fig}: written by `{command(table, 'table')}`; edits inside are lost -->"
 
 
 def end(fig: str) -> str:
@@ -1298,7 +1305,7 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
                       else " (not drawn yet)."))
     elif (results / f"{fig.name}.png").exists():
         png = rel(results / f"{fig.name}.png")
-        out.append(f"Curves: [{fig.name}.png]({png}) (`python benchmarks/reproduce.py plot`).")
+        out.append(f"Curves: [{fig.name}.png]({png}) (`{command(table, 'plot')}`).")
     if lost:
         out += ["", "Lost runs, kept for the record (their checkpoints went with their machines; not counted as "
                 "the rows' results; their GPU time is in the rows' above):", ""]
@@ -1359,7 +1366,7 @@ def section_template(table: Table, fig: Figure) -> str:
             f"**What runs.** Tasks: {', '.join(fig.tasks)}. Lines: {lines}; each row "
             f"{table.row(fig.tasks[0], fig.lines[0][0]).seeds} seeds in seed groups (`--seed S --num-seeds K`, "
             f"\"How the rows run\"), every other flag the paper's (Table 1).\n\n"
-            f"{begin(fig.name)}\n{end(fig.name)}\n\n**Verdict.** not run yet.\n")
+            f"{begin(table, fig.name)}\n{end(fig.name)}\n\n**Verdict.** not run yet.\n")
 
 
 DOC_HEAD = """# Reproducing the paper's figures
@@ -1383,11 +1390,11 @@ def cmd_table(a, table: Table) -> int:
     doc, results = Path(a.doc), Path(a.results)
     text = doc.read_text() if doc.exists() else DOC_HEAD
     for fig in table.figures:
-        if begin(fig.name) not in text:
+        if begin(table, fig.name) not in text:
             text = text.rstrip("\n") + "\n\n" + section_template(table, fig)
-        pre, rest = text.split(begin(fig.name), 1)
+        pre, rest = text.split(begin(table, fig.name), 1)
         _, post = rest.split(end(fig.name), 1)
-        text = pre + begin(fig.name) + "\n" + figure_block(table, fig, results) + "\n" + end(fig.name) + post
+        text = pre + begin(table, fig.name) + "\n" + figure_block(table, fig, results) + "\n" + end(fig.name) + post
         verdict = post.split("\n## ", 1)[0]
         done = any(row_state(table.row(t, v), results) == "done" for t in fig.tasks for v, _ in fig.lines)
         if done and "not run yet" in verdict:
