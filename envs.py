@@ -1023,8 +1023,8 @@ class PointMassRegion(DiscRegions, PointMass):
     rest. Regions: K = 8 discs of radius 0.75 centred at 3 (cos 2 pi k / 8, sin 2 pi k / 8), 0.8
     apart at their nearest, the start at least 1.5 from every rim; the commanded disc is drawn
     uniformly at reset. Uniform random actions (the first policy's) put 36% of episodes in some
-    disc at some step and 7% of their steps (a numpy simulation of these dynamics, 20,000
-    episodes), so most hindsight goals are "none" at first, as on ant_region, but not all.
+    disc at some step and 7% of their steps (20,000 simulated episodes; the tests check it on
+    this env), so most hindsight goals are "none" at first, as on ant_region, but not all.
     Goal map: the one-hot of the disc holding the position, zero outside every disc. Success:
     ||position - centre of the commanded disc|| < 0.75; dist: max(||position - centre|| - 0.75, 0)
     (easy: dist < 0.3). Episode: 50 steps."""
@@ -2258,7 +2258,8 @@ def render(env: GoalEnv, states, width: int = 240, height: int = 180) -> np.ndar
     """(T, H, W, 3) uint8 frames of a rollout of one env (`states` stacked over time).
     Raises RuntimeError when no OpenGL context can be made (set MUJOCO_GL=egl or osmesa)."""
     if isinstance(env, PointMass):
-        return _render_point_mass(states.pipeline_state, width, height, env.bound, getattr(env, "region_radius", 0.1))
+        return _render_point_mass(states.pipeline_state, width, height, env.bound,
+                                  getattr(env, "region_radius", env.goal_reach_thresh))
     model = env.sys.mj_model
     data = mujoco.MjData(model)
     try:

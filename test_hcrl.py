@@ -2216,7 +2216,6 @@ REGION_TASKS = ("ant_region", "ant_region_embed", "ant_u_maze_room", "point_mass
 RING = np.stack([np.cos(2 * np.pi * np.arange(8) / 8), np.sin(2 * np.pi * np.arange(8) / 8)], -1)
 DISCS = {"ant_region": (10.0, 2.0), "ant_region_embed": (10.0, 2.0),  # (ring radius, disc radius)
          "point_mass_region": (3.0, 0.75), "point_mass_region_far": (4.0, 0.5)}
-DISC_CENTRES = 10.0 * RING  # ant_region's
 U_MAZE_ROOMS = {0: [(1, 2), (1, 3)], 1: [(2, 3), (3, 3)], 2: [(3, 1), (3, 2)]}  # cells (row, column), 4 m
 
 

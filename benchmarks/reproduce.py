@@ -356,7 +356,8 @@ def pilot_table() -> Table:
 
 
 TABLES = {"paper": paper_table, "tiny": tiny_table, "short": short_table, "pilot": pilot_table}
-# where a table's results and tables live unless --results / --doc say otherwise (None: they must)
+# where a table's results and tables live unless --results / --doc say otherwise (a table not
+# here needs --results)
 HOMES = {"paper": (RESULTS, DOC), "pilot": (REPO / "benchmarks" / "results" / "pilot", DOC)}
 
 
@@ -1308,7 +1309,7 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
         out.append(f"Curves: [{fig.name}.png]({png}) (`{command(table, 'plot')}`).")
     if lost:
         out += ["", "Lost runs, kept for the record (their checkpoints went with their machines; not counted as "
-                "the rows' results; their GPU time is in the rows' above):", ""]
+                f"the rows' results; their {table.machine} time is in the rows' above):", ""]
         out += out[:2]
         for task, label, row, f in lost:
             what = "one run of all its seeds, before seed groups" if f.single else f"{f.name}, superseded"
