@@ -400,11 +400,16 @@ GROUP_TARGET_S = 520.0
 # compile of ant__hcrl's groups; the compile cache in WORK makes it less, and the estimate safe)
 RESTART_S = STARTUP_S + 35.0
 SPRING_X = 2.6  # brax spring / MJX env-only ceiling, ant at 256 envs (BENCHMARKS.md §7c)
+# the mazes on their default physics, spring with the walls through MJX's broadphase, measured
+# so on an H200 (BENCHMARKS.md §20, results/maze_broadphase_gpu.jsonl); an H100 is somewhat slower
+# (ant_ball's HCRL groups took 0.8x their H100 estimates on an H200), so a maze group on an H100
+# may run past its estimate and pause into the next call
+MAZES_1024 = {"ant_u_maze": 418_172, "ant_big_maze": 390_270, "simple_u_maze": 1_021_360}
 CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.md §1c)
-    "ant": 363_745 * SPRING_X, "ant_ball": 263_565 * SPRING_X, "ant_u_maze": 94_876 * SPRING_X,
+    "ant": 363_745 * SPRING_X, "ant_ball": 263_565 * SPRING_X, **MAZES_1024,
     # not timed: the physics of ant and ant_u_maze, with a goal code read from the target's position
-    "ant_region": 363_745 * SPRING_X, "ant_u_maze_room": 94_876 * SPRING_X,
-    "ant_big_maze": 52_574 * SPRING_X, "simple_u_maze": 505_424, "reacher": 223_613, "cheetah": 39_005,
+    "ant_region": 363_745 * SPRING_X, "ant_u_maze_room": MAZES_1024["ant_u_maze"],
+    "reacher": 223_613, "cheetah": 39_005,
     "pusher_easy": 53_537, "pusher_hard": 53_235, "arm_push_easy": 6_412, "arm_push_hard": 6_919}
 PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
 _HCRL_UPDATE = 72.2 - PHYSICS_S["ant"]
