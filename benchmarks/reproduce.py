@@ -402,7 +402,7 @@ RESTART_S = STARTUP_S + 35.0
 SPRING_X = 2.6  # brax spring / MJX env-only ceiling, ant at 256 envs (BENCHMARKS.md §7c)
 # the mazes on their default physics, spring with the walls through MJX's broadphase, measured
 # so on an H200 (BENCHMARKS.md §20, results/maze_broadphase_gpu.jsonl); an H100 is somewhat slower
-# (ant_ball's HCRL groups took 0.8x their H100 estimates on an H200), so a maze group on an H100
+# (ant_ball's HCRL groups took 0.78-0.83x their H100 estimates on an H200), so a maze group on an H100
 # may run past its estimate and pause into the next call
 MAZES_1024 = {"ant_u_maze": 418_172, "ant_big_maze": 390_270, "simple_u_maze": 1_021_360}
 CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.md §1c)
