@@ -942,9 +942,18 @@ def ring(radius: float, k: int = 8) -> np.ndarray:
 
 
 class DiscRegions(RegionGoals):
-    """Regions that are discs of radius `region_radius` centred at the anchors."""
+    """K = 8 regions that are discs of radius `region_radius` centred on the circle of radius
+    `ring_radius` about the origin (`ring`), the targets at their centres; one-hot codes unless a
+    task names others; the zero goal's target at the origin, inside no disc."""
 
+    ring_radius: float
     region_radius: float
+    codes = np.eye(8, dtype=np.float32)
+    nowhere = (0.0, 0.0)
+
+    @property
+    def anchors(self) -> np.ndarray:
+        return ring(self.ring_radius, len(self.codes))
 
     def region_mask(self, xy):
         return jnp.linalg.norm(xy[..., None, :] - jnp.asarray(self.anchors), axis=-1) < self.region_radius
@@ -986,10 +995,7 @@ class AntRegion(DiscRegions, Ant):
     [0.2, 1.0]."""
 
     name = "ant_region"
-    ring_radius, region_radius = 10.0, 2.0
-    codes = np.eye(8, dtype=np.float32)
-    anchors = ring(ring_radius)
-    nowhere = (0.0, 0.0)  # the start, 8 m from every disc
+    ring_radius, region_radius = 10.0, 2.0  # nowhere, the origin, is the start: 8 m from every disc
 
     def _reset_physics(self, rng):
         k_init, k_goal = jax.random.split(rng)
@@ -1031,10 +1037,7 @@ class PointMassRegion(DiscRegions, PointMass):
 
     name = "point_mass_region"
     bound = 4.0
-    ring_radius, region_radius = 3.0, 0.75
-    codes = np.eye(8, dtype=np.float32)
-    anchors = ring(ring_radius)
-    nowhere = (0.0, 0.0)  # the middle of the start square
+    ring_radius, region_radius = 3.0, 0.75  # nowhere, the origin, is the middle of the start square
 
     def _reset_physics(self, rng):
         k_pos, k_goal = jax.random.split(rng)
@@ -1063,7 +1066,6 @@ class PointMassRegionFar(PointMassRegion):
     name = "point_mass_region_far"
     bound = 5.0
     ring_radius, region_radius = 4.0, 0.5
-    anchors = ring(ring_radius)
 
 
 class MazeRooms:
