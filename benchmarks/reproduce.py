@@ -35,7 +35,8 @@ when all its seeds are in groups that are done; `list`, `table` and `plot` merge
 groups, and its GPU time is that of all their processes.
 
 How a GPU call works. `run` trains the next seed groups that are not done, in table order (HCRL
-and CRL on the four ant tasks first), starting a group only where its estimate fits the time
+and CRL on the four ant tasks first, then Fig. 6's run, the abstract-goal rows, the ablations, the
+TD baselines, and the rest), starting a group only where its estimate fits the time
 left, each with `--stop-after-seconds` set so that it pauses (exit 75, a checkpoint written)
 before the budget runs out should the estimate be short. A group that WORK holds paused goes on
 from its checkpoint (`--resume`): that fallback works only on the same warm machine. Whenever a
@@ -242,14 +243,16 @@ def paper_table() -> Table:
     rows = [row(t, v) for t in ANT for v in ("hcrl", "crl")]
     # early, middle and late: 1.25M, 4.2M and 10.1M env steps of the 20 evaluations' plan
     rows += [row("ant", "hcrl_tsne", seeds=1, keep_models_at=(2, 8, 20))]
-    rows += [row(t, v) for t in ANT for v in BASELINES]
+    # then the cheapest answers per GPU second: the abstract-goal experiment (13 groups) and the
+    # ablations (about 20), before the TD baselines' 45 or so, which JaxGCRL has already run
+    rows += [row(t, v) for t in REGIONS for v in ("hcrl", "crl", "hcrl_fixed")]
     rows += [row(t, v) for t in ANT for v in ("hcrl_state_goal", "hcrl_stop_grad")]
+    rows += [row(t, v) for t in ANT for v in BASELINES]
     rows += [row(t, v) for t in ("ant", "ant_u_maze") for v in ("hcrl_l2", "hcrl_dot")]
     rows += [row("ant", v) for v in ("hcrl_dim32", "hcrl_dim64", "hcrl_dim256")]
     rows += [row(t, v) for t in SIMPLE for v in ("hcrl", "crl")]
     rows += [row(t, v) for t in PUSH_ARM for v in ("hcrl", "crl")]
     rows += [row(t, v) for t in PUSH_ARM for v in BASELINES]
-    rows += [row(t, v) for t in REGIONS for v in ("hcrl", "crl", "hcrl_fixed")]
     rows += [row("ant", "hcrl_energy_matmul")]  # last: run on purpose (ROWS=ant__hcrl_energy_matmul)
     figures = (
         Figure("fig4", "Figure 4: HCRL against CRL and the TD baselines",
