@@ -244,7 +244,7 @@ def paper_table() -> Table:
     # early, middle and late: 1.25M, 4.2M and 10.1M env steps of the 20 evaluations' plan
     rows += [row("ant", "hcrl_tsne", seeds=1, keep_models_at=(2, 8, 20))]
     # then the cheapest answers per GPU second: the abstract-goal experiment (13 groups) and the
-    # ablations (about 20), before the TD baselines' 45 or so, which JaxGCRL has already run
+    # ablations (22), before the TD baselines' 54, whose curves JaxGCRL has already published
     rows += [row(t, v) for t in REGIONS for v in ("hcrl", "crl", "hcrl_fixed")]
     rows += [row(t, v) for t in ANT for v in ("hcrl_state_goal", "hcrl_stop_grad")]
     rows += [row(t, v) for t in ANT for v in BASELINES]
