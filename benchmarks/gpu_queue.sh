@@ -55,6 +55,10 @@
 #                   (--calls N when N - 1 calls will follow this one at once on the same warm machine:
 #                   groups sized for N calls, cheaper per seed; --no-new-rows for the last call on a
 #                   machine, --multi-call for the rows whose one seed takes more than a call, --dry-run)
+#                   A session's 1800 s hold three such calls (BUDGET=545, ~570 s each with the start):
+#                   chained at once on the warm machine, pass --calls 3, then --calls 2, then --calls 1,
+#                   so that groups span calls (HCRL's 5 seeds on ant_u_maze: one 850 s group against
+#                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
