@@ -95,6 +95,7 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+import textwrap
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -349,13 +350,19 @@ def pilot_table() -> Table:
     lines = (("hcrl", "HCRL (future)"), ("crl", "CRL"), ("hcrl_fixed", "HCRL (fixed)"))
     order = [("point_mass_region", "hcrl"), ("point_mass_region", "crl"), ("point_mass_region_far", "crl"),
              ("point_mass_region", "hcrl_fixed"), ("point_mass_region_far", "hcrl"),
-             ("point_mass_region_far", "hcrl_fixed")]
+             ("point_mass_region_far", "hcrl_fixed"),
+             # aba-2 where HCRL learns: psi1 from stage 1 alone, stage 2's scarce codes kept off it
+             ("point_mass_region", "hcrl_stop_grad")]
     rows = tuple(Row(t, v, ("--env", t) + VARIANTS[v] + pilot, group=5) for t, v in order)
     paper = next(f for f in paper_table().figures if f.name == "abstract")
     figure = dataclasses.replace(
         paper, name="abstract_pilot", lines=lines, tasks=("point_mass_region", "point_mass_region_far"),
         title="Goals that are not states, on a CPU: a point mass and 8 discs (a pilot, not the paper config)")
-    return Table("pilot", rows, (figure,), (500_000, 1_000_000, 1_500_000), machine="CPU")
+    psi1 = Figure("abstract_pilot_psi1", "What psi1 learns from when goals are regions: aba-2 on the near discs "
+                  "(the pilot's sizes)", "psi1 needs stage 2's gradient: with it stopped (aba-2, Sec. 5.4, Fig. 7) "
+                  "HCRL does worse.", ("point_mass_region",),
+                  (("hcrl", "HCRL (future)"), ("hcrl_stop_grad", "aba-2 (stop_grad)"), ("crl", "CRL")))
+    return Table("pilot", rows, (figure, psi1), (500_000, 1_000_000, 1_500_000), machine="CPU")
 
 
 TABLES = {"paper": paper_table, "tiny": tiny_table, "short": short_table, "pilot": pilot_table}
@@ -1202,7 +1209,8 @@ def cmd_plot(a, table: Table) -> int:
             print(f"{fig.name}: no results yet, no PNG")
             plt.close(f)
             continue
-        f.suptitle(f"{fig.title}\nsuccess rate, mean ± std over seeds", fontsize=11)
+        title = textwrap.fill(fig.title, width=int(12 * 3.6 * cols))  # about 12 characters an inch at 11 pt
+        f.suptitle(f"{title}\nsuccess rate, mean ± std over seeds", fontsize=11)
         f.tight_layout()
         out = results / f"{fig.name}.png"
         results.mkdir(parents=True, exist_ok=True)
