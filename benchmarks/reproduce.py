@@ -352,7 +352,9 @@ def pilot_table() -> Table:
              ("point_mass_region", "hcrl_fixed"), ("point_mass_region_far", "hcrl"),
              ("point_mass_region_far", "hcrl_fixed"),
              # aba-2 where HCRL learns: psi1 from stage 1 alone, stage 2's scarce codes kept off it
-             ("point_mass_region", "hcrl_stop_grad")]
+             ("point_mass_region", "hcrl_stop_grad"),
+             # the speed lever's learning check at the pilot's sizes, ahead of its GPU row on ant
+             ("point_mass_region", "hcrl_energy_matmul")]
     rows = tuple(Row(t, v, ("--env", t) + VARIANTS[v] + pilot, group=5) for t, v in order)
     paper = next(f for f in paper_table().figures if f.name == "abstract")
     figure = dataclasses.replace(
@@ -362,7 +364,10 @@ def pilot_table() -> Table:
                   "(the pilot's sizes)", "psi1 needs stage 2's gradient: with it stopped (aba-2, Sec. 5.4, Fig. 7) "
                   "HCRL does worse.", ("point_mass_region",),
                   (("hcrl", "HCRL (future)"), ("hcrl_stop_grad", "aba-2 (stop_grad)"), ("crl", "CRL")))
-    return Table("pilot", rows, (figure, psi1), (500_000, 1_000_000, 1_500_000), machine="CPU")
+    lever = next(f for f in paper_table().figures if f.name == "levers")
+    lever = dataclasses.replace(lever, name="levers_pilot", tasks=("point_mass_region",),
+                                title="A speed lever's learning check at the pilot's sizes: HCRL with --energy-matmul")
+    return Table("pilot", rows, (figure, psi1, lever), (500_000, 1_000_000, 1_500_000), machine="CPU")
 
 
 TABLES = {"paper": paper_table, "tiny": tiny_table, "short": short_table, "pilot": pilot_table}
