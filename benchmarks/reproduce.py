@@ -343,7 +343,8 @@ def short_table() -> Table:
 def pilot_table() -> Table:
     """The abstract-goal experiment in miniature, sized for a 2-core CPU: point_mass_region (and
     its far variant, whose discs chance almost never reaches) at the paper's sizes otherwise
-    (256 envs, batch 256, Table 1), 50-step episodes, 1.5M env steps, 5 seeds in one group.
+    (256 envs, batch 256, Table 1), 50-step episodes, 1.5M env steps, 5 seeds in one group; and
+    two checks on the near discs at the same sizes, aba-2 and the --energy-matmul lever.
     Its results are benchmarks/results/pilot; its tables go into REPRODUCTION.md beside the
     paper-config experiment's."""
     pilot = ("--total-env-steps", "1500000", "--num-evals", "15")
@@ -356,16 +357,15 @@ def pilot_table() -> Table:
              # the speed lever's learning check at the pilot's sizes, ahead of its GPU row on ant
              ("point_mass_region", "hcrl_energy_matmul")]
     rows = tuple(Row(t, v, ("--env", t) + VARIANTS[v] + pilot, group=5) for t, v in order)
-    paper = next(f for f in paper_table().figures if f.name == "abstract")
+    paper = {f.name: f for f in paper_table().figures}
     figure = dataclasses.replace(
-        paper, name="abstract_pilot", lines=lines, tasks=("point_mass_region", "point_mass_region_far"),
+        paper["abstract"], name="abstract_pilot", lines=lines, tasks=("point_mass_region", "point_mass_region_far"),
         title="Goals that are not states, on a CPU: a point mass and 8 discs (a pilot, not the paper config)")
     psi1 = Figure("abstract_pilot_psi1", "What psi1 learns from when goals are regions: aba-2 on the near discs "
                   "(the pilot's sizes)", "psi1 needs stage 2's gradient: with it stopped (aba-2, Sec. 5.4, Fig. 7) "
                   "HCRL does worse.", ("point_mass_region",),
                   (("hcrl", "HCRL (future)"), ("hcrl_stop_grad", "aba-2 (stop_grad)"), ("crl", "CRL")))
-    lever = next(f for f in paper_table().figures if f.name == "levers")
-    lever = dataclasses.replace(lever, name="levers_pilot", tasks=("point_mass_region",),
+    lever = dataclasses.replace(paper["levers"], name="levers_pilot", tasks=("point_mass_region",),
                                 title="A speed lever's learning check at the pilot's sizes: HCRL with --energy-matmul")
     return Table("pilot", rows, (figure, psi1, lever), (500_000, 1_000_000, 1_500_000), machine="CPU")
 
