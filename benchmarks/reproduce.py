@@ -416,9 +416,8 @@ GROUP_TARGET_S = 520.0
 RESTART_S = STARTUP_S + 35.0
 SPRING_X = 2.6  # brax spring / MJX env-only ceiling, ant at 256 envs (BENCHMARKS.md §7c)
 # the mazes on their default physics, spring with the walls through MJX's broadphase, measured
-# so on an H200 (BENCHMARKS.md §20, results/maze_broadphase_gpu.jsonl); an H100 is somewhat slower
-# (ant_ball's HCRL groups took 0.78-0.83x their H100 estimates on an H200), so a maze group on an H100
-# may run past its estimate and pause into the next call
+# so on an H200 (BENCHMARKS.md §20, results/maze_broadphase_gpu.jsonl); the H100 gives the same
+# to 1% (415,753 and 390,891), and ant_u_maze's HCRL groups took 488 and 443 s there against 497
 MAZES_1024 = {"ant_u_maze": 418_172, "ant_big_maze": 390_270, "simple_u_maze": 1_021_360}
 CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.md §1c)
     "ant": 363_745 * SPRING_X, "ant_ball": 263_565 * SPRING_X, **MAZES_1024,
@@ -1214,7 +1213,7 @@ def cmd_plot(a, table: Table) -> int:
             print(f"{fig.name}: no results yet, no PNG")
             plt.close(f)
             continue
-        title = textwrap.fill(fig.title, width=int(12 * 3.6 * cols))  # about 12 characters an inch at 11 pt
+        title = textwrap.fill(fig.title, width=int(12 * f.get_figwidth()))  # about 12 characters an inch at 11 pt
         f.suptitle(f"{title}\nsuccess rate, mean ± std over seeds", fontsize=11)
         f.tight_layout()
         out = results / f"{fig.name}.png"
