@@ -1796,26 +1796,35 @@ class Stop:
         return None
 
 
-def interruptible(f, *args):
-    """f(*args) in a worker thread, waited for in short joins: a signal handler runs only between
-    the main thread's bytecodes, so one blocking call (an epoch, or a compile: minutes on a slow
-    device) would hold a second Ctrl-C until it returned."""
+def in_background(f, *args):
+    """Start f(*args) on a daemon thread (daemon: leaving at once does not wait for it); returns
+    wait(), which joins it in short steps, so that a signal handler, which runs only between the
+    main thread's bytecodes, is not held by one blocking call (an epoch, or a compile: minutes on a
+    slow device), and returns f's value or raises its error in the caller's thread."""
     out: Dict[str, Any] = {}
 
     def run():
         try:
             out["value"] = f(*args)
-        except BaseException as e:  # raised again in the main thread
+        except BaseException as e:  # raised again by wait()
             out["error"] = e
 
-    worker = threading.Thread(target=run, daemon=True)  # daemon: leaving at once does not wait for it
+    worker = threading.Thread(target=run, daemon=True)
     worker.start()
-    while worker.is_alive():
-        worker.join(0.05)
-    if "error" in out:
-        raise out["error"]
-    return out["value"]
 
+    def wait():
+        while worker.is_alive():
+            worker.join(0.05)
+        if "error" in out:
+            raise out["error"]
+        return out["value"]
+
+    return wait
+
+
+def interruptible(f, *args):
+    """f(*args), waited for so that a second Ctrl-C still stops the process at once."""
+    return in_background(f, *args)()
 
 
 class RunLog:
@@ -2004,7 +2013,7 @@ def main(args: Args) -> Dict[str, Any]:
     stop.install()
     try:
         if run.args.eval_only:
-            res = evaluate_seeds(run, ts, 0)
+            res = evaluate_seeds(run.fns[3], run, ts, 0)
             run.log.record(res, {}, {})
             run.log.final(res)
             run.log.summary["status"] = "eval_only"
@@ -2038,6 +2047,7 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
     # Seeding: one key per seed, split by name so no stream is reused.
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
     k_train, k_eval = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
+    k_eval = place(k_eval, jax.sharding.PartitionSpec(), args.num_devices)  # where the actor is: evaluate's devices
     progress = Progress(args, plan) if args.progress_every else None
     fns = jitted(train, args, plan, progress)
     template = jax.eval_shape(fns[0], k_train)
@@ -2068,26 +2078,40 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
     return Run(args, env, plan, train, fns, k_eval, progress, log), ts, ck is not None
 
 
-def evaluate_seeds(run: Run, ts: TrainState, index: int) -> Dict[str, np.ndarray]:
+def evaluate_seeds(evaluate, run: Run, ts: TrainState, index: int) -> Dict[str, np.ndarray]:
+    """evaluate (run.fns[3], or its compiled program) on each seed's index-th evaluation key."""
     k = jax.vmap(lambda k: jax.random.fold_in(k, index))(run.k_eval)
-    r = interruptible(lambda: jax.device_get(run.fns[3](ts.params["actor"], k)))
+    r = interruptible(lambda: jax.device_get(evaluate(ts.params["actor"], k)))
     return {m: np.asarray(v) for m, v in r.items()}
 
 
+def compile_timed(fn, *shapes) -> Tuple[Any, float]:
+    """fn compiled for arguments of these shapes and shardings, and the seconds it took."""
+    t0 = time.time()
+    return fn.lower(*shapes).compile(), time.time() - t0
+
+
 def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[str, Any]:
-    """Prefill (a fresh run), compile, then per epoch: train, stop on NaN, evaluate, log, keep
-    models and checkpoints; until the last epoch, a signal or the time budget."""
+    """Compile the epoch and the evaluation beside the prefill (a fresh run), then per epoch:
+    train, stop on NaN, evaluate, log, keep models and checkpoints; until the last epoch, a
+    signal or the time budget."""
     args, plan, log, seg = run.args, run.plan, run.log, run.log.seg
+    # The epoch and the evaluation compile on their own threads from the state's shapes while the
+    # prefill compiles and runs: XLA compiles without holding the GIL and none of the three needs
+    # another's result, so the start costs about the longest of them, not their sum. Compiled
+    # explicitly, so compile time and steady speed are measured apart.
+    shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), (ts, run.k_eval))
+    epoch_ready = in_background(compile_timed, run.fns[2], shapes[0])
+    evaluate_ready = in_background(compile_timed, run.fns[3], shapes[0].params["actor"], shapes[1])
     if not resumed:
         t0 = time.time()
         ts = interruptible(lambda: jax.block_until_ready(run.fns[1](ts)))
         log.env_steps = plan["prefill_env_steps"]
         seg["prefill_s"] = time.time() - t0
         print(f"prefill: {log.env_steps:,} env steps per seed in {seg['prefill_s']:.1f}s (compile included)", flush=True)
-    t0 = time.time()  # compiled explicitly, so compile time and steady speed are measured apart
-    compiled = interruptible(lambda: run.fns[2].lower(ts).compile())
-    seg["compile_s"] = time.time() - t0
-    print(f"compiled the training epoch in {seg['compile_s']:.1f}s", flush=True)
+    (compiled, seg["compile_s"]), (evaluate, evaluate_s) = epoch_ready(), evaluate_ready()
+    print(f"compiled the training epoch in {seg['compile_s']:.1f}s and the evaluation in {evaluate_s:.1f}s"
+          + ("" if resumed else ", beside the prefill"), flush=True)
     first_epoch, loop_start, reason, res = log.done, time.time(), None, None
     for epoch in range(log.done, args.num_evals):
         reason = stop.reason(None if log.epoch_s is None else log.epoch_s + log.checkpoints.write_s)
@@ -2102,7 +2126,7 @@ def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[st
         seg["steady_env_steps"] += plan["env_steps_per_epoch"] * args.num_seeds  # compile timed apart: all steady
         log.env_steps += plan["env_steps_per_epoch"]
         stop_on_nan(run, metrics, epoch)
-        res = evaluate_seeds(run, ts, epoch + 1)
+        res = evaluate_seeds(evaluate, run, ts, epoch + 1)
         sps = seg["steady_env_steps"] / seg["train_s"]
         elapsed = log.wall_before + time.time() - log.start
         eta = (args.num_evals - epoch - 1) * (time.time() - loop_start) / (epoch + 1 - first_epoch)

@@ -17,6 +17,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import types
 from typing import NamedTuple
@@ -1904,11 +1905,25 @@ def test_sigint_finishes_the_epoch_checkpoints_and_the_run_resumes_exactly(strai
     assert_same_run(straight("hcrl"), resumable_run(None, "--resume", run_dir))
 
 
+def test_background_calls_run_at_once_and_raise_in_the_caller():
+    """The epoch's and the evaluation's compiles run beside the prefill (in_background): two
+    calls overlap (the first waits on an event only the second sets), and an error comes back
+    from wait() as itself."""
+    started = threading.Event()
+    first = hcrl.in_background(lambda: started.wait(10) and "first")
+    second = hcrl.in_background(lambda: started.set() or "second")
+    assert (first(), second()) == ("first", "second")
+    failing = hcrl.in_background(lambda: int("not a number"))
+    with pytest.raises(ValueError, match="not a number"):
+        failing()
+
+
 def test_a_second_sigint_exits_at_once(tmp_path):
-    """Two Ctrl-C during the epoch's compile: the run leaves without waiting for the compile,
-    exit code 130, summary.json saying interrupted."""
+    """Two Ctrl-C once the prefill is done, while the epoch compiles (it began beside the prefill)
+    or its first run goes on: the run leaves without waiting for either, before its first
+    evaluation, exit code 130, summary.json saying interrupted."""
     code, out, run_dir = cli_until(tmp_path, "prefill:", 2)
-    assert code == 130 and "compiled the training epoch" not in out, out
+    assert code == 130 and "[point_mass hcrl] step" not in out, out
     s = json.load(open(os.path.join(run_dir, "summary.json")))
     assert s["status"] == "interrupted" and s["interrupted"]["at_once"]
 
