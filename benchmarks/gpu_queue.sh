@@ -59,6 +59,8 @@
 #                   chained at once on the warm machine, pass --calls 3, then --calls 2, then --calls 1,
 #                   so that groups span calls (HCRL's 5 seeds on ant_u_maze: one 850 s group against
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
+#                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
+#                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
