@@ -9,6 +9,7 @@ import csv
 import dataclasses
 import functools
 import importlib
+import itertools
 import json
 import math
 import os
@@ -1288,6 +1289,29 @@ def test_reproduce_calls_needed_is_the_fewest_that_hold_a_group(est):
     n = R.calls_needed(est)
     room = lambda k: k * R.GROUP_TARGET_S - (k - 1) * R.RESTART_S
     assert est <= room(n) and (n == 1 or est > room(n - 1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(a=st.lists(st.floats(0.0, 1.0), min_size=2, max_size=5), b=st.lists(st.floats(0.0, 1.0), min_size=2, max_size=5),
+       shift=st.floats(-1.0, 1.0))
+def test_reproduce_permutation_p_is_a_two_sided_exact_test(a, b, shift):
+    """The comparison tables' p: symmetric in its two rows, unchanged by a shift of every value,
+    at most 1 and never below the two extreme deals' share (1 where the two rows hold the same
+    values, that share where every seed of one row lies above every seed of the other); and the
+    share of deals at least as far from zero, counted here one deal at a time."""
+    R = benchmark("reproduce")
+    a, b = np.round(np.asarray(a), 3), np.round(np.asarray(b), 3)  # ties stay ties under the shift
+    p = R.permutation_p(a, b)
+    deals = math.comb(len(a) + len(b), len(a))
+    assert p == pytest.approx(R.permutation_p(b, a)) == pytest.approx(R.permutation_p(a + shift, b + shift))
+    assert (2 if len(a) == len(b) else 1) / deals - 1e-12 <= p <= 1.0
+    pooled = np.concatenate([a, b])
+    far = sum(abs(pooled[list(i)].mean() - np.delete(pooled, list(i)).mean()) >= abs(a.mean() - b.mean()) - 1e-9
+              for i in itertools.combinations(range(len(pooled)), len(a)))
+    assert p == pytest.approx(far / deals)
+    assert R.permutation_p(a, a.copy()) == 1.0
+    high = np.arange(5) + 10.0
+    assert R.permutation_p(high, np.arange(5.0)) == pytest.approx(2 / 252)
 
 
 def test_reproduce_groups_fit_their_calls():

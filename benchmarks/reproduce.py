@@ -85,6 +85,7 @@ import csv
 import dataclasses
 import fnmatch
 import io
+import itertools
 import json
 import math
 import os
@@ -1335,6 +1336,9 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
             what = "one run of all its seeds, before seed groups" if f.single else f"{f.name}, superseded"
             out.append(table_row(f"{label} ({what})", task, None, f.progress(), [f.summary],
                                  single_state(f.summary, f.state), table.targets, None)[0])
+    versus = comparison_block(table, fig, results)
+    if versus:
+        out += ["", versus]
     for metric, what in fig.metrics:
         out += ["", metric_block(table, fig, results, metric, what)]
     earlier = [e for e in table.earlier if e.figure == fig.name]
@@ -1348,6 +1352,56 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
             out.append(table_row(e.label, e.task, None, progress_rows(path) if path.exists() else [],
                                  [summary] if summary else [], state, table.targets, None)[0])
     return "\n".join(out)
+
+
+def permutation_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sided exact permutation test of mean(a) - mean(b): the share of all the ways to deal
+    the pooled seeds into groups of len(a) and len(b) whose difference of means lies at least as
+    far from zero as the observed one (252 ways for 5 seeds against 5, so p is never below
+    2/252 = 0.008)."""
+    pooled, n = np.concatenate([a, b]), len(a)
+    observed = abs(a.mean() - b.mean())
+    total = pooled.sum()
+    far = [abs(pooled[list(i)].sum() / n - (total - pooled[list(i)].sum()) / len(b)) >= observed - 1e-9
+           for i in itertools.combinations(range(len(pooled)), n)]
+    return float(np.mean(far))
+
+
+def per_seed(rows: List[dict], metric: str, at: int) -> np.ndarray:
+    """Each seed's value of a metric at the evaluation of `at` env steps."""
+    return np.array([float(r[metric]) for r in rows if int(r["env_steps"]) == at])
+
+
+def comparison_block(table: Table, fig: Figure, results: Path) -> Optional[str]:
+    """Each line against the figure's first one, where both rows are done: the difference of the
+    means at each mark, with an exact permutation test over the seeds; None where no pair is done."""
+    ref_variant, ref_label = fig.lines[0]
+    out = []
+    for task in fig.tasks:
+        ref = RowResults(table.row(task, ref_variant), results)
+        for variant, label in fig.lines[1:]:
+            res = RowResults(table.row(task, variant), results)
+            if ref.state != "done" or res.state != "done":
+                continue
+            epoch = res.summaries()[0]["plan"]["env_steps_per_epoch"]
+            data, ref_data, cells = res.progress(), ref.progress(), []
+            for metric, _ in PANEL_ROWS:
+                steps, mean, std, _ = curve(data, metric)
+                for t in table.targets:
+                    at = cell(steps, mean, std, t, epoch)[1]
+                    a, b = (per_seed(d, metric, at) for d in (data, ref_data))
+                    cells.append("–" if at is None or len(b) == 0 else
+                                 f"{a.mean() - b.mean():+.2f} (p {permutation_p(a, b):.3f})")
+            out.append(f"| {task} | {label} | {' | '.join(cells)} |")
+    if not out:
+        return None
+    head = [f"{how} {t}" for how in ("sampled", "tanh(mean)") for t in mark_labels(table)]
+    return "\n".join([
+        f"Against {ref_label}, where both rows are done: the line's mean less {ref_label}'s at each mark, and in "
+        "brackets the two-sided p of an exact permutation test over the seeds (the seeds of the two rows dealt "
+        "again in every way; at 5 seeds against 5, p is never below 0.008). One test per cell, no correction "
+        "for their number.", "",
+        f"| task | line | {' | '.join(head)} |", "|---|---|" + "|".join(["---:"] * len(head)) + "|"] + out)
 
 
 def metric_block(table: Table, fig: Figure, results: Path, metric: str, what: str) -> str:
@@ -1622,7 +1676,12 @@ def cmd_selftest(a, _table: Table) -> int:
     me("table")
     text = doc.read_text()
     # three success lines (fig4: HCRL, CRL; fig6) and fig4's metric table, one line per row
-    assert text.count("| point_mass |") == 3 + 2 and "±" in text and "3 seeds, not the 5" in text, text
+    assert text.count("| point_mass |") == 3 + 2 + 1 and "±" in text and "3 seeds, not the 5" in text, text
+    # CRL against HCRL at each mark, both evaluations: a difference and an exact p (2 seeds against
+    # 3: 10 deals, so p is at least 0.1)
+    (versus,) = [x for x in text.splitlines() if x.startswith("| point_mass | CRL |") and "(p " in x]
+    ps = [float(p) for p in re.findall(r"\(p ([0-9.]+)\)", versus)]
+    assert len(ps) == 6 and all(0.1 - 1e-9 <= p <= 1.0 for p in ps), versus
     assert "| point_mass | HCRL | 3 | done |" in text, text  # the two groups' seeds in one line
     # a figure's training metric: the row's seeds at each mark, and "not logged" where its runs have none
     at = {(int(r["env_steps"]), int(r["seed"])): float(r["stage1_loss"]) for r in res.progress()}
