@@ -1359,12 +1359,10 @@ def permutation_p(a: np.ndarray, b: np.ndarray) -> float:
     the pooled seeds into groups of len(a) and len(b) whose difference of means lies at least as
     far from zero as the observed one (252 ways for 5 seeds against 5, so p is never below
     2/252 = 0.008)."""
-    pooled, n = np.concatenate([a, b]), len(a)
-    observed = abs(a.mean() - b.mean())
-    total = pooled.sum()
-    far = [abs(pooled[list(i)].sum() / n - (total - pooled[list(i)].sum()) / len(b)) >= observed - 1e-9
-           for i in itertools.combinations(range(len(pooled)), n)]
-    return float(np.mean(far))
+    pooled = np.concatenate([a, b])
+    sums = np.array([pooled[list(i)].sum() for i in itertools.combinations(range(len(pooled)), len(a))])
+    deals = sums / len(a) - (pooled.sum() - sums) / len(b)  # each deal's difference of means
+    return float(np.mean(np.abs(deals) >= abs(a.mean() - b.mean()) - 1e-9))
 
 
 def per_seed(rows: List[dict], metric: str, at: int) -> np.ndarray:
