@@ -2099,7 +2099,8 @@ def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[st
     # The epoch and the evaluation compile on their own threads from the state's shapes while the
     # prefill compiles and runs: XLA compiles without holding the GIL and none of the three needs
     # another's result, so the start costs about the longest of them, not their sum. Compiled
-    # explicitly, so compile time and steady speed are measured apart.
+    # explicitly, so compile time and steady speed are measured apart. (JAX's context-manager
+    # settings, e.g. jax.default_matmul_precision, hold per thread: set them globally instead.)
     shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), (ts, run.k_eval))
     epoch_ready = in_background(compile_timed, run.fns[2], shapes[0])
     evaluate_ready = in_background(compile_timed, run.fns[3], shapes[0].params["actor"], shapes[1])
