@@ -1328,6 +1328,9 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
     elif (results / f"{fig.name}.png").exists():
         png = rel(results / f"{fig.name}.png")
         out.append(f"Curves: [{fig.name}.png]({png}) (`{command(table, 'plot')}`).")
+    versus = comparison_block(table, fig, results)
+    if versus:
+        out += ["", versus]
     if lost:
         out += ["", "Lost runs, kept for the record (their checkpoints went with their machines; not counted as "
                 f"the rows' results; their {table.machine} time is in the rows' above):", ""]
@@ -1336,9 +1339,6 @@ def figure_block(table: Table, fig: Figure, results: Path) -> str:
             what = "one run of all its seeds, before seed groups" if f.single else f"{f.name}, superseded"
             out.append(table_row(f"{label} ({what})", task, None, f.progress(), [f.summary],
                                  single_state(f.summary, f.state), table.targets, None)[0])
-    versus = comparison_block(table, fig, results)
-    if versus:
-        out += ["", versus]
     for metric, what in fig.metrics:
         out += ["", metric_block(table, fig, results, metric, what)]
     earlier = [e for e in table.earlier if e.figure == fig.name]
