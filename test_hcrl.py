@@ -1344,13 +1344,16 @@ def test_reproduce_groups_fit_their_calls():
 def test_every_mutant_still_applies_and_changes_its_file():
     """benchmarks/mutants.py's mutants each find their text exactly once in today's hcrl.py or
     envs.py and change it: a mutant whose text has moved on would be reported "not applied", and
-    one that changes nothing would be reported as a hole in the suite."""
+    one that changes nothing would be reported as a hole in the suite. The mutants' runs leave
+    this test out (FAST): on a mutated copy it fails first and would be named as the catch."""
     M = benchmark("mutants")
     here = os.path.dirname(os.path.abspath(__file__))
     src = {f: open(os.path.join(here, f)).read() for f in ("hcrl.py", "envs.py")}
     assert set(M.MUTANTS) == set(M.HCRL_MUTANTS) | set(M.ENVS_MUTANTS)
     for name, (_, old, new, file) in M.MUTANTS.items():
         assert src[file].count(old) == 1 and old != new, name
+    # this test fails on every mutated copy, so the mutants' runs must leave it out
+    assert "every_mutant_still_applies" in M.FAST.split("not (", 1)[1]
 
 
 def test_render_ant_frames():

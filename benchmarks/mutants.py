@@ -23,9 +23,11 @@ import time
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # the slow end-to-end tests, env probes and learning checks are left out: a definition must be
-# pinned by a fast unit test
+# pinned by a fast unit test; and so is the test that checks this list against the code, which
+# fails on every mutated copy (a mutant's text is no longer there) and would "catch" them all
 FAST = ("not (env_invariants or end_to_end or learns or two_devices or capture_video or render or two_seeds "
-        "or same_seed or nan_stops or cli_entry or importing or bad_input or load_model or help_list)")
+        "or same_seed or nan_stops or cli_entry or importing or bad_input or load_model or help_list "
+        "or every_mutant_still_applies)")
 
 # name: (what breaks, old text in hcrl.py, new text)
 HCRL_MUTANTS = {
