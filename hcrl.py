@@ -753,7 +753,7 @@ def over_devices(f, num_devices: int, in_specs, out_specs):
 
 
 def place(tree, specs, num_devices: int):
-    """A host TrainState put on the devices as a fresh one is (split as specs say)."""
+    """A host tree (a TrainState, the eval keys) put on the devices as a fresh one is (split as specs say)."""
     if num_devices == 1:
         return jax.device_put(tree)
     m = mesh(num_devices)
@@ -2101,9 +2101,9 @@ def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[st
     # another's result, so the start costs about the longest of them, not their sum. Compiled
     # explicitly, so compile time and steady speed are measured apart. (JAX's context-manager
     # settings, e.g. jax.default_matmul_precision, hold per thread: set them globally instead.)
-    shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), (ts, run.k_eval))
-    epoch_ready = in_background(compile_timed, run.fns[2], shapes[0])
-    evaluate_ready = in_background(compile_timed, run.fns[3], shapes[0].params["actor"], shapes[1])
+    state, keys = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), (ts, run.k_eval))
+    epoch_ready = in_background(compile_timed, run.fns[2], state)
+    evaluate_ready = in_background(compile_timed, run.fns[3], state.params["actor"], keys)
     if not resumed:
         t0 = time.time()
         ts = interruptible(lambda: jax.block_until_ready(run.fns[1](ts)))
