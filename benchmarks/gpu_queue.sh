@@ -27,7 +27,10 @@
 #                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
 #                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,s5,
-#                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json
+#                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
+#                   UB_SKIP: names not to run again on the same card (s1 and s1_matmul ran on an H200,
+#                   BENCHMARKS §22: UB_SKIP="s1 s1_matmul" on an H200 only, since figures compare only
+#                   within one card; each name takes 100-170 s, more at 5 seeds)
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
 #                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl;
@@ -129,6 +132,7 @@ spread) for rep in $(seq "${REPS:-2}"); do
 update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp() { local name=$1 left=$((ub - SECONDS + STAGE_START)); shift
     [ $left -gt 60 ] || { echo "update_bound $name: skipped, ${left}s left"; return; }
+    case " ${UB_SKIP:-} " in *" $name "*) echo "update_bound $name: skipped (UB_SKIP)"; return ;; esac
     echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
     timeout $((left < 200 ? left : 200)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
       --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
