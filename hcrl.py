@@ -752,13 +752,27 @@ def over_devices(f, num_devices: int, in_specs, out_specs):
     return jax.shard_map(f, mesh=mesh(num_devices), in_specs=in_specs, out_specs=out_specs, check_vma=False)
 
 
-def place(tree, specs, num_devices: int):
-    """A host tree (a TrainState, the eval keys) put on the devices as a fresh one is (split as specs say)."""
+def on_devices(f, tree, specs, num_devices: int):
+    """f(leaf, sharding) over a tree (a TrainState, the eval keys), each leaf with the sharding a
+    fresh run's leaf has: on the first device, or split over num_devices as specs say."""
     if num_devices == 1:
-        return jax.device_put(tree)
+        one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        return jax.tree.map(lambda x: f(x, one), tree)
     m = mesh(num_devices)
-    return jax.tree.map(lambda spec, sub: jax.device_put(sub, jax.sharding.NamedSharding(m, spec)),
+    return jax.tree.map(lambda spec, sub: jax.tree.map(lambda x: f(x, jax.sharding.NamedSharding(m, spec)), sub),
                         specs, tree, is_leaf=lambda s: isinstance(s, jax.sharding.PartitionSpec))
+
+
+def place(tree, specs, num_devices: int):
+    """A host tree put on the devices as a fresh one is (split as specs say)."""
+    return on_devices(jax.device_put, tree, specs, num_devices)
+
+
+def shapes(tree, specs, num_devices: int):
+    """The shapes, dtypes and shardings a tree will have once placed: what a program compiles
+    from before the arrays exist (jax.eval_shape's tree, the eval keys)."""
+    return on_devices(lambda x, sharding: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding),
+                      tree, specs, num_devices)
 
 
 # =========================================================================================
@@ -1832,12 +1846,14 @@ class RunLog:
     with the counters they hold. One segment per process: a resumed run adds one, and the run's
     totals add them up. manifest: the checkpoint a resumed run goes on from, or None."""
 
-    def __init__(self, args, flags, run_dir: str, plan, seeds, updates_per_step: int, manifest=None):
+    def __init__(self, args, flags, run_dir: str, plan, seeds, updates_per_step: int, started: float, manifest=None):
         self.args, self.flags, self.run_dir, self.seeds = args, flags, run_dir, seeds
         self.logger = Logger(args, run_dir, manifest and manifest["logger"])
+        # the run's clock starts where main's work does (started), so wall_s holds the env, the
+        # tracing, the init and the compiles that began before this log: startup_s of it
         self.seg: Dict[str, Any] = {"status": "running", "from_env_steps": 0, "env_steps": 0, "compile_s": 0.0,
                                     "prefill_s": 0.0, "train_s": 0.0, "wall_s": 0.0, "steady_env_steps": 0,
-                                    "versions": versions()}
+                                    "startup_s": time.time() - started, "versions": versions()}
         if manifest is None:
             summary = {"config": vars(args), "plan": plan, "versions": self.seg["versions"], "headline": HEADLINE,
                        "updates_per_training_step": updates_per_step, "seeds": seeds.tolist(),
@@ -1856,7 +1872,7 @@ class RunLog:
                 summary.pop(k, None)
             summary.update(config=vars(args), plan=plan, versions=self.seg["versions"], status="running")
         summary["segments"].append(self.seg)
-        self.summary, self.path, self.start = summary, os.path.join(run_dir, "summary.json"), time.time()
+        self.summary, self.path, self.start = summary, os.path.join(run_dir, "summary.json"), started
         self.wall_before = sum(s["wall_s"] for s in summary["segments"][:-1])
         self.done = manifest["epochs_done"] if manifest else 0  # epochs trained and evaluated
         self.env_steps = self.seg["from_env_steps"] = manifest["env_steps"] if manifest else 0
@@ -1890,6 +1906,7 @@ class RunLog:
         summary, segs = self.summary, self.summary["segments"]
         self.seg.update(wall_s=time.time() - self.start, env_steps=self.env_steps)
         summary.update({k: sum(s[k] for s in segs) for k in ("compile_s", "prefill_s", "train_s", "wall_s")})
+        summary["startup_s"] = sum(s.get("startup_s", 0.0) for s in segs)  # segments written before it lack it
         steady = sum(s["steady_env_steps"] for s in segs)
         summary.update(env_steps=self.env_steps, steady_sps=steady / summary["train_s"] if summary["train_s"] else None,
                        end_to_end_sps=self.env_steps * self.args.num_seeds / summary["wall_s"])
@@ -2003,6 +2020,7 @@ class Run(NamedTuple):
     k_eval: jax.Array  # per seed: evaluation e uses fold_in(k_eval, e)
     progress: Optional[Progress]
     log: RunLog
+    compiled: Tuple[Callable, Callable]  # wait() for (the epoch, the evaluation) compiled, each with its seconds
 
 
 def main(args: Args) -> Dict[str, Any]:
@@ -2013,7 +2031,7 @@ def main(args: Args) -> Dict[str, Any]:
     stop.install()
     try:
         if run.args.eval_only:
-            res = evaluate_seeds(run.fns[3], run, ts, 0)
+            res = evaluate_seeds(run.compiled[1]()[0], run, ts, 0)
             run.log.record(res, {}, {})
             run.log.final(res)
             run.log.summary["status"] = "eval_only"
@@ -2032,6 +2050,7 @@ def main(args: Args) -> Dict[str, Any]:
 def start(args: Args) -> Tuple[Run, TrainState, bool]:
     """Flags resolved, seeds keyed, functions jitted, memory checked; then (every file and flag
     checked first, so a bad one leaves the run folder as it was) the folder and the state."""
+    t_start = time.time()
     ck = read_checkpoint(newest_checkpoint(args.resume)) if args.resume else None
     if ck is not None:
         args = resumed_flags(args, ck)
@@ -2047,7 +2066,8 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
     # Seeding: one key per seed, split by name so no stream is reused.
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
     k_train, k_eval = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
-    k_eval = place(k_eval, jax.sharding.PartitionSpec(), args.num_devices)  # where the actor is: evaluate's devices
+    whole = jax.sharding.PartitionSpec()
+    k_eval = place(k_eval, whole, args.num_devices)  # where the actor is: evaluate's devices
     progress = Progress(args, plan) if args.progress_every else None
     fns = jitted(train, args, plan, progress)
     template = jax.eval_shape(fns[0], k_train)
@@ -2065,6 +2085,9 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
         ts = restore_state(ck, template, train, args)
         ck = ck._replace(leaves=None)  # the host copy is not needed once the state is on the devices
         what = f"resume {run_dir} at {ck.manifest['env_steps']:,} env steps (epoch {ck.manifest['epochs_done']})"
+    # every file and flag checked: the epoch and the evaluation compile from here on, beside the init
+    compiled = compile_beside(fns, shapes(template, train.specs, args.num_devices),
+                              shapes(k_eval, whole, args.num_devices), args)
     os.makedirs(run_dir, exist_ok=True)
     print(f"{what}: {plan['total_env_steps']:,} env steps "
           f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
@@ -2074,8 +2097,19 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
         ts = fns[0](k_train)
         if loaded is not None:
             ts = ts._replace(params=jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_seeds,) + x.shape), loaded))
-    log = RunLog(args, flags, run_dir, plan, seeds, train.updates_per_step, ck and ck.manifest)
-    return Run(args, env, plan, train, fns, k_eval, progress, log), ts, ck is not None
+    log = RunLog(args, flags, run_dir, plan, seeds, train.updates_per_step, t_start, ck and ck.manifest)
+    return Run(args, env, plan, train, fns, k_eval, progress, log, compiled), ts, ck is not None
+
+
+def compile_beside(fns, state, keys, args: Args) -> Tuple[Callable, Callable]:
+    """The epoch and the evaluation compiled on their own threads from the state's and the eval
+    keys' shapes, while the init and the prefill compile and run: XLA compiles without holding
+    the GIL and none of the four needs another's result, so the start costs about the longest of
+    them, not their sum. Compiled explicitly, so compile time and steady speed are measured
+    apart. (JAX's context-manager settings, e.g. jax.default_matmul_precision, hold per thread:
+    set them globally instead.) Returns wait() for each: (program, seconds)."""
+    epoch = (lambda: (None, 0.0)) if args.eval_only else in_background(compile_timed, fns[2], state)
+    return epoch, in_background(compile_timed, fns[3], state.params["actor"], keys)
 
 
 def evaluate_seeds(evaluate, run: Run, ts: TrainState, index: int) -> Dict[str, np.ndarray]:
@@ -2092,27 +2126,19 @@ def compile_timed(fn, *shapes) -> Tuple[Any, float]:
 
 
 def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[str, Any]:
-    """Compile the epoch and the evaluation beside the prefill (a fresh run), then per epoch:
-    train, stop on NaN, evaluate, log, keep models and checkpoints; until the last epoch, a
-    signal or the time budget."""
+    """The prefill (a fresh run) while the epoch and the evaluation compile (compile_beside), then
+    per epoch: train, stop on NaN, evaluate, log, keep models and checkpoints; until the last
+    epoch, a signal or the time budget."""
     args, plan, log, seg = run.args, run.plan, run.log, run.log.seg
-    # The epoch and the evaluation compile on their own threads from the state's shapes while the
-    # prefill compiles and runs: XLA compiles without holding the GIL and none of the three needs
-    # another's result, so the start costs about the longest of them, not their sum. Compiled
-    # explicitly, so compile time and steady speed are measured apart. (JAX's context-manager
-    # settings, e.g. jax.default_matmul_precision, hold per thread: set them globally instead.)
-    state, keys = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), (ts, run.k_eval))
-    epoch_ready = in_background(compile_timed, run.fns[2], state)
-    evaluate_ready = in_background(compile_timed, run.fns[3], state.params["actor"], keys)
     if not resumed:
         t0 = time.time()
         ts = interruptible(lambda: jax.block_until_ready(run.fns[1](ts)))
         log.env_steps = plan["prefill_env_steps"]
         seg["prefill_s"] = time.time() - t0
         print(f"prefill: {log.env_steps:,} env steps per seed in {seg['prefill_s']:.1f}s (compile included)", flush=True)
-    (compiled, seg["compile_s"]), (evaluate, evaluate_s) = epoch_ready(), evaluate_ready()
+    (compiled, seg["compile_s"]), (evaluate, evaluate_s) = run.compiled[0](), run.compiled[1]()
     print(f"compiled the training epoch in {seg['compile_s']:.1f}s and the evaluation in {evaluate_s:.1f}s"
-          + ("" if resumed else ", beside the prefill"), flush=True)
+          + ("" if resumed else ", beside the init and the prefill"), flush=True)
     first_epoch, loop_start, reason, res = log.done, time.time(), None, None
     for epoch in range(log.done, args.num_evals):
         reason = stop.reason(None if log.epoch_s is None else log.epoch_s + log.checkpoints.write_s)

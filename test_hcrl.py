@@ -1520,6 +1520,11 @@ def test_end_to_end_outputs(tmp_path, extra):
     assert on_disk["headline"] == "sampled_success_rate"
     assert on_disk["config"]["backend"] == "analytic" and on_disk["config"]["energy"] in ENERGIES + ["auto"]
     assert on_disk["compile_s"] > 0 and on_disk["steady_sps"] > 0 and on_disk["versions"]["jax"] == jax.__version__
+    # the run's clock starts with main's work: the env, the tracing and the init (startup_s, tens of
+    # ms even for a point mass whose programs are cached) are on it, and so is every part timed after
+    seg = on_disk["segments"][0]
+    assert seg["startup_s"] > 0.01 and seg["startup_s"] + seg["prefill_s"] + seg["train_s"] <= seg["wall_s"], seg
+    assert seg["compile_s"] <= seg["wall_s"] and on_disk["startup_s"] == seg["startup_s"]
 
 
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])
@@ -1903,12 +1908,12 @@ def test_stop_after_seconds_pauses_and_the_run_resumes_exactly(straight, tmp_pat
     assert stop.reason(2.0) == "paused" and stop.reason(0.5) is None and hcrl.Stop(None, 0.0).reason(1e9) is None
 
 
-def cli_until(tmp_path, prefix, signals):
+def cli_until(tmp_path, prefix, signals, sizes=FOUR):
     """hcrl.py in a subprocess (the compile cache of this suite), sent `signals` SIGINTs 0.2 s
     apart once a line starting with `prefix` is out: (return code, stdout, run folder)."""
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir,
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
-    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "hcrl.py"), *TINY, *FOUR, "--logdir", str(tmp_path)],
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "hcrl.py"), *TINY, *sizes, "--logdir", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=HERE, env=env)
     seen = []
     for line in proc.stdout:
@@ -1946,10 +1951,11 @@ def test_background_calls_run_at_once_and_raise_in_the_caller():
 
 
 def test_a_second_sigint_exits_at_once(tmp_path):
-    """Two Ctrl-C once the prefill is done, while the epoch compiles (it began beside the prefill)
-    or its first run goes on: the run leaves without waiting for either, before its first
-    evaluation, exit code 130, summary.json saying interrupted."""
-    code, out, run_dir = cli_until(tmp_path, "prefill:", 2)
+    """Two Ctrl-C once the prefill is done, while the epoch compiles (it began beside the init)
+    or its first run goes on (epochs of 50,000 env steps here, seconds each): the run leaves
+    without waiting for either, before its first evaluation, exit code 130, summary.json saying
+    interrupted."""
+    code, out, run_dir = cli_until(tmp_path, "prefill:", 2, ["--total-env-steps", "200000", "--num-evals", "4"])
     assert code == 130 and "[point_mass hcrl] step" not in out, out
     s = json.load(open(os.path.join(run_dir, "summary.json")))
     assert s["status"] == "interrupted" and s["interrupted"]["at_once"]

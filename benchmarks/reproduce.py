@@ -110,7 +110,8 @@ RESULTS = REPO / "benchmarks" / "results" / "paper"
 DOC = REPO / "REPRODUCTION.md"
 MAX_FILES = 8  # files a device call brings back from $OUT
 DEFAULT_TOTAL = 10_000_000  # hcrl.Args.total_env_steps (selftest checks it)
-STARTUP_S = 20.0  # Python, JAX and env set-up before hcrl.py's main starts its budget clock
+STARTUP_S = 20.0  # Python and the imports before hcrl.py's main starts its budget clock (the env and the
+# init are on that clock since 2026-12-22; before, the 24-38 s of BENCHMARKS.md §21 lay outside it)
 MIN_LEFT_S = 120.0  # below this a fresh run cannot compile, prefill and train one epoch
 GRACE_S = 20.0  # after a SIGTERM, hcrl.py finishes its epoch and checkpoints; then it is killed
 DONE, PAUSED_EXIT = 0, 75  # hcrl.py's exit codes: done, paused by --stop-after-seconds
