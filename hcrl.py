@@ -169,6 +169,10 @@ class Args:
     """compute each logits matrix through one matrix product x y^T (and the rows' norms) instead of
     the (B, B, D) array of differences (speed only; dot and cos: float rounding; norm and l2 round
     differently where two representations nearly coincide, BENCHMARKS.md §18)"""
+    concurrent_kernels: bool = False
+    """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side instead of one
+    after another, its default (xla_gpu_command_buffer_scheduling_mode CONCURRENT, not LHS). The
+    same kernels, so the same numbers (speed only; BENCHMARKS.md §22). No effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -1956,6 +1960,13 @@ def exit_code(summary: Dict[str, Any]) -> int:
 OLDER_CPU_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
 
 
+# An update is a chain of about 170 small kernels that each take a floor of ~1.6 us on an H200
+# (BENCHMARKS.md §22); XLA's default schedule of a command buffer makes each wait for the one
+# before, even where it needs nothing of it (psi1 beside psi2, a layer's weight gradient beside
+# its input's). CONCURRENT keeps only the true dependencies in the CUDA graph.
+CONCURRENT_KERNELS = {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
+
+
 @functools.cache
 def cpu_compiler_options() -> Optional[Dict[str, Any]]:
     """OLDER_CPU_EMITTERS where this XLA's compiler knows the option, else None (its only
@@ -1974,7 +1985,8 @@ def jitted(train: Train, args: Args, plan: Dict[str, int], report=None):
     program per device (shard_map); the state is donated from call to call. report: the
     epoch's progress callback (train_epoch), or None."""
     whole = jax.sharding.PartitionSpec()
-    options = cpu_compiler_options() if jax.default_backend() == "cpu" else None
+    options = cpu_compiler_options() if jax.default_backend() == "cpu" else (
+        CONCURRENT_KERNELS if args.concurrent_kernels else None)
 
     def parallel(f, in_specs, out_specs, **jit_kw):
         return jax.jit(over_devices(over_seeds(f, args.num_seeds), args.num_devices, in_specs, out_specs),

@@ -1233,6 +1233,24 @@ def test_kernel_time_counts_busy_time_once(ivs):
     assert sum(k["count_per_update"] for k in t["top_kernels"]) * 4 == len(ivs)
 
 
+@fast
+@given(xs=st.lists(st.floats(-1e3, 1e3, width=32), min_size=1, max_size=6), i=st.integers(0, 5),
+       d=st.floats(1e-3, 1.0))
+def test_same_outputs_is_bit_identity_and_the_largest_difference(xs, i, d):
+    """throughput.py's check of a compiler option against the default program: a tree against
+    itself is the same with difference 0; one element moved by d is not, and its difference is d
+    (to float32 rounding), wherever it sits among the leaves."""
+    tp = benchmark("throughput")
+    x = np.asarray(xs, np.float32)
+    tree = {"a": x, "b": (np.arange(3.0), x * 2)}
+    assert tp.same_outputs(tree, jax.tree.map(np.copy, tree)) == {"same_as_default": True, "max_abs_diff_vs_default": 0.0}
+    y = x.copy()
+    y[i % len(x)] += d
+    moved = tp.same_outputs(tree, {"a": x, "b": (np.arange(3.0), y * 2)})
+    assert not moved["same_as_default"]
+    assert moved["max_abs_diff_vs_default"] == pytest.approx(2 * abs(np.float64(y[i % len(x)]) - x[i % len(x)]), rel=1e-6)
+
+
 @pytest.mark.parametrize("backend", ["mjx", "generalized"])
 def test_env_profile_probe_steps_as_the_task(backend):
     """The profile's probe (the task's step with its substeps replayed to read the solver: MJX's
@@ -1527,13 +1545,16 @@ def test_end_to_end_outputs(tmp_path, extra):
     assert seg["compile_s"] <= seg["wall_s"] and on_disk["startup_s"] == seg["startup_s"]
 
 
-@pytest.mark.parametrize("backend", ["cpu", "gpu"])
-def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend):
+@pytest.mark.parametrize("backend,concurrent", [("cpu", False), ("gpu", False), ("cpu", True), ("gpu", True)])
+def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend, concurrent):
     """init, prefill, the epoch and evaluate each get cpu_compiler_options() (the older fusion
     emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
-    is the CPU, and no options elsewhere. Traced only: jax.jit is replaced by a recorder."""
-    args, train, _, _ = nets_and_batch(("--num-seeds", "2"))
-    want = hcrl.cpu_compiler_options() if backend == "cpu" else None  # asked before jit is replaced
+    is the CPU, and no options elsewhere; --concurrent-kernels gives each of them, off a CPU, the
+    concurrent schedule of the command buffers (and XLA takes the option by that name). Traced
+    only: jax.jit is replaced by a recorder."""
+    args, train, _, _ = nets_and_batch(("--num-seeds", "2") + (("--concurrent-kernels",) if concurrent else ()))
+    want = hcrl.cpu_compiler_options() if backend == "cpu" else (hcrl.CONCURRENT_KERNELS if concurrent else None)
+    jax.jit(lambda x: x + 1, compiler_options=hcrl.CONCURRENT_KERNELS).lower(1.0).compile()  # a known option
     seen = []
     monkeypatch.setattr(hcrl.jax, "default_backend", lambda: backend)
     monkeypatch.setattr(hcrl.jax, "jit", lambda f, **kw: seen.append(kw.get("compiler_options", "absent")) or f)

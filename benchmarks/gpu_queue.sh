@@ -23,10 +23,13 @@
 #   STAGE=update_bound  #21: what bounds an update of this tree on ant at the paper config: µs,
 #                   kernels, profiled busy time and compile time per part (throughput.py --breakdown
 #                   --trace), in this order, as far as UB_SECONDS (570) go: hcrl and crl (spring, one
-#                   seed); hcrl with --energy-matmul; hcrl at 5 seeds, without and with it; hcrl on
+#                   seed); hcrl with --energy-matmul; hcrl and crl with the command buffers' kernels
+#                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
+#                   such row also times the default in its process and compares the outputs bit for
+#                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; with --energy-matmul; hcrl on
 #                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
-#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,s5,
+#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
 #                   UB_SKIP: names not to run again on the same card (s1 and s1_matmul ran on an H200,
 #                   BENCHMARKS §22: UB_SKIP="s1 s1_matmul" on an H200 only, since figures compare only
@@ -138,7 +141,11 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
       --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
   tp s1 --algos hcrl crl
   tp s1_matmul --algos hcrl --set energy_matmul=True
+  cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
+  tp concurrent --algos hcrl $cc
+  tp concurrent_crl --algos crl $cc
   tp s5 --algos hcrl --num-seeds 5
+  tp s5_concurrent --algos hcrl --num-seeds 5 $cc
   tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True
   tp mjx --algos hcrl --backend mjx
   tp s5_crl --algos crl --num-seeds 5

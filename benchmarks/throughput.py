@@ -151,20 +151,23 @@ def replay_and_minibatches(env, args, tr, num_seeds=1):
     return ts, sample, sample(ts.buffer, seed_keys(1, num_seeds)), keys
 
 
-def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, trace=False):
+def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, trace=False, options=None):
     """Where one training step's time goes: collecting the unroll, sampling every minibatch,
     and the scan of updates (all stages), each jitted and timed on its own after a warm-up.
-    With num_seeds > 1 each part runs over the seeds as hcrl.main batches them (vmap)."""
+    With num_seeds > 1 each part runs over the seeds as hcrl.main batches them (vmap).
+    options: XLA compiler options for every part (e.g. the command buffers' scheduling); the
+    update scan is then also compiled without them, in the same process, and the two timed and
+    their outputs compared bit for bit (same_as_default)."""
     env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
     ts, sample, b, keys = replay_and_minibatches(env, args, tr, num_seeds)
     unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
     compile_s = {}
 
-    def compiled(name, f, *xs):
+    def compiled(name, f, *xs, with_options=True):
         """f compiled for xs, its compile time kept under name (the parts' share of an epoch's;
         the sampler is left out: replay_and_minibatches has compiled it already)."""
         t0 = time.time()
-        c = f.lower(*xs).compile()
+        c = f.lower(*xs).compile(**({"compiler_options": options} if options and with_options else {}))
         compile_s[name] = time.time() - t0
         return c
 
@@ -179,6 +182,12 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, 
            "updates_s": timed(updates, ts.params, ts.opt, b, keys),
            "training_step_s": timed(step, ts), "compile_s": compile_s}
     out["per_update_us"] = 1e6 * out["updates_s"] / tr.updates_per_step
+    if options:
+        plain = compiled("updates_default", over(update_scan(tr, unroll, drop_metrics), num_seeds),
+                         ts.params, ts.opt, b, keys, with_options=False)
+        out["options"] = options
+        out["per_update_us_default"] = 1e6 * timed(plain, ts.params, ts.opt, b, keys) / tr.updates_per_step
+        out.update(same_outputs(updates(ts.params, ts.opt, b, keys), plain(ts.params, ts.opt, b, keys)))
     hlo = updates.as_text()
     ops = loop_body_ops(hlo)
     out["kernels_per_update"] = sum(ops.values()) / unroll  # the loop body holds `unroll` updates
@@ -190,6 +199,15 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, 
         per_step = kernel_time(traced_kernels(collect, ts), args.unroll_length, per="env_step")
         out["trace_collect"] = {k: v for k, v in per_step.items() if k != "top_kernels"}
     return out
+
+
+def same_outputs(a, b):
+    """Two programs' outputs for the same inputs: bit-identical, and the largest difference."""
+    xs, ys = (jax.tree.leaves(jax.device_get(t)) for t in (a, b))
+    same = len(xs) == len(ys) and all(np.array_equal(x, y) for x, y in zip(xs, ys))
+    diff = max((float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)), initial=0.0))
+                for x, y in zip(xs, ys)), default=0.0)
+    return {"same_as_default": bool(same), "max_abs_diff_vs_default": diff}
 
 
 def busy_ns(intervals):
@@ -345,6 +363,10 @@ def main():
     p.add_argument("--num-evals", type=int, default=10)
     p.add_argument("--num-seeds", type=int, default=1)
     p.add_argument("--set", nargs="*", default=[], help="extra Args fields, name=value (python literal)")
+    p.add_argument("--compiler-option", nargs="*", default=[], metavar="NAME=VALUE",
+                   help="--breakdown: XLA options for every part, e.g. "
+                        "xla_gpu_command_buffer_scheduling_mode=CONCURRENT; the update scan is also "
+                        "timed without them in the same process, and the outputs compared")
     p.add_argument("--repeats", type=int, default=10, help="timed calls per env-only figure")
     p.add_argument("--seeds-step", type=int, nargs="*", default=[],
                    help="time one training step per seed count, seeds batched as hcrl.main batches them")
@@ -385,7 +407,8 @@ def main():
                 add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats))
     runs = [(algo, n) for algo in a.algos for n in a.num_envs]
     for algo, n in runs if a.breakdown else []:
-        add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics, a.trace))
+        add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics, a.trace,
+                                   dict(kv.split("=", 1) for kv in a.compiler_option)))
     variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
     for algo, n in runs if a.updates_only is not None else []:
         for row in updates_only(a.env, algo, n, extra, variants, a.drop_metrics):
@@ -405,6 +428,9 @@ def main():
               f"({r['per_update_us']:.0f} us each, {r['kernels_per_update']:.0f} kernels), whole step {r['training_step_s'] * 1e3:.0f} ms "
               f"= {r['implied_sps']:,.0f} env steps/s; compile (s) "
               + ", ".join(f"{k} {v:.1f}" for k, v in r["compile_s"].items()))
+        if r.get("options"):
+            print(f"  with {r['options']}: {r['per_update_us']:.0f} us per update against {r['per_update_us_default']:.0f} "
+                  f"without, same outputs: {r['same_as_default']} (max |diff| {r['max_abs_diff_vs_default']:.3g})")
         if r.get("trace"):
             t = r["trace"]
             print(f"  traced: {t['kernels_per_update']:.0f} kernels, busy {t['busy_us_per_update']:.0f} of "
