@@ -28,7 +28,9 @@ Variants (--variants, a comma list; TASK@VARIANT for one task only) run in fresh
 since XLA reads XLA_FLAGS once at start:
   default; cmdbuf (command buffers also for while loops and conditionals, so a loop nest can
   run as one CUDA graph; XLA drops these two below CUDA 12.3); cmdbuf_min1 (the same, and
-  graphs of any length); all_walls (a maze with every wall pair, `make_env(..., maze_broadphase=False)`,
+  graphs of any length); concurrent (a command buffer's independent kernels run side by side:
+  XLA's CONCURRENT schedule, not its default LHS, which runs them one after another);
+  cmdbuf_concurrent (both); all_walls (a maze with every wall pair, `make_env(..., maze_broadphase=False)`,
   the program of JaxGCRL's model); prune (the task's `never_touching` contact pairs dropped,
   `envs.make_env(..., prune_contacts=True)`); set:K=V;K=V (sys fields replaced, e.g.
   set:opt.iterations=4;opt.ls_iterations=8: the physics stays the same only while no env
@@ -84,11 +86,16 @@ class Variant:
 # "+TYPE" adds a command type to XLA's default list (FUSION, CUBLAS, CUBLASLT, CUSTOM_CALL,
 # CUDNN, DYNAMIC_SLICE_FUSION in jax 0.10-0.11's XLA), which leaves WHILE and CONDITIONAL out.
 CMDBUF_LOOPS = "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+CONCURRENT = "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
 VARIANTS = {
     "default": Variant("default"),
     "cmdbuf": Variant("cmdbuf", CMDBUF_LOOPS, gpu_only=True),
     # XLA makes a graph only of 5 or more consecutive commands by default (xla_gpu_graph_min_graph_size)
     "cmdbuf_min1": Variant("cmdbuf_min1", CMDBUF_LOOPS + " --xla_gpu_graph_min_graph_size=1", gpu_only=True),
+    # XLA's default schedule (LHS) makes each command of a buffer wait for the one before;
+    # CONCURRENT keeps only the true dependencies (the same kernels: the same numbers)
+    "concurrent": Variant("concurrent", CONCURRENT, gpu_only=True),
+    "cmdbuf_concurrent": Variant("cmdbuf_concurrent", CMDBUF_LOOPS + " " + CONCURRENT, gpu_only=True),
     "prune": Variant("prune", prune_contacts=True),
     "all_walls": Variant("all_walls", maze_broadphase=False),
 }

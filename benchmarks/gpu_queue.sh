@@ -35,7 +35,8 @@
 #                   BENCHMARKS §22: UB_SKIP="s1 s1_matmul" on an H200 only, since figures compare only
 #                   within one card; each name takes 100-170 s, more at 5 seeds)
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
-#                   (default, command buffers for loops, pruned contacts, MJX solver limits; BENCHMARKS
+#                   (default, command buffers for loops, their kernels scheduled concurrently, pruned
+#                   contacts, MJX solver limits; BENCHMARKS
 #                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl;
 #                   BUDGET (default 540) seconds, what is left then skipped
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
@@ -66,13 +67,18 @@
 #                   so that groups span calls (HCRL's 5 seeds on ant_u_maze: one 850 s group against
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
-#                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>)
+#                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
+#                   Next session (after 2026-12-22): update_bound FIRST, since its `concurrent` rows
+#                   may speed every later HCRL group by a quarter or more with the same numbers
+#                   (BENCHMARKS §22): `UB_SECONDS=560 [UB_SKIP="s1 s1_matmul" on an H200] STAGE=update_bound`;
+#                   if same_as_default and faster, make --concurrent-kernels the GPU default before
+#                   the reproduction's calls (--calls 2, then --calls 1)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
 #                   .trees/NAME with its COMMIT file, carried), one run per item of SBS (default
-#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:sN] (N seeds;
-#                   noat: XLA's GEMM autotuning off, for compile time);
+#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:cc][:sN] (N seeds;
+#                   noat: XLA's GEMM autotuning off, for compile time; cc: --concurrent-kernels);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
@@ -157,10 +163,10 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
     --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
-    "default,cmdbuf,cmdbuf_min1,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3" \
+    "default,cmdbuf,cmdbuf_min1,concurrent,cmdbuf_concurrent,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3" \
     2>&1 | grep -v "^$" ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
-    --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf" \
+    --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
     2>&1 | grep -v "^$" ;;
 side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
   [ -f "$ut/hcrl.py" ] && [ -f .anchor/run_anchor.sh ] || { echo "side_by_side: no $ut/hcrl.py or .anchor"; exit 2; }
@@ -177,7 +183,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
     else
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
-        s*) flags+=(--num-seeds "${m#s}") ;;
+        s*) flags+=(--num-seeds "${m#s}") ;; cc) flags+=(--concurrent-kernels) ;;
         bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="--xla_gpu_autotune_level=0" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done
       HCRL=$ut/hcrl.py OUT=$OUT/sbs run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS
