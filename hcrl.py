@@ -2116,8 +2116,8 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
 def compile_beside(fns, state, keys, args: Args) -> Tuple[Callable, Callable]:
     """The epoch and the evaluation compiled on their own threads from the state's and the eval
     keys' shapes, while the init and the prefill compile and run: XLA compiles without holding
-    the GIL and none of the four needs another's result, so the start costs about the longest of
-    them, not their sum. Compiled explicitly, so compile time and steady speed are measured
+    the GIL and no compile needs another's result, so the start costs about the longest of them,
+    not their sum. Compiled explicitly, so compile time and steady speed are measured
     apart. (JAX's context-manager settings, e.g. jax.default_matmul_precision, hold per thread:
     set them globally instead.) Returns wait() for each: (program, seconds)."""
     epoch = (lambda: (None, 0.0)) if args.eval_only else in_background(compile_timed, fns[2], state)

@@ -1238,8 +1238,8 @@ def test_kernel_time_counts_busy_time_once(ivs):
        d=st.floats(1e-3, 1.0))
 def test_same_outputs_is_bit_identity_and_the_largest_difference(xs, i, d):
     """throughput.py's check of a compiler option against the default program: a tree against
-    itself is the same with difference 0; one element moved by d is not, and its difference is d
-    (to float32 rounding), wherever it sits among the leaves."""
+    itself is the same with difference 0; with one element of one leaf moved, it is not, and the
+    difference is that move (to float32 rounding), wherever the element sits."""
     tp = benchmark("throughput")
     x = np.asarray(xs, np.float32)
     tree = {"a": x, "b": (np.arange(3.0), x * 2)}

@@ -144,7 +144,7 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
     case " ${UB_SKIP:-} " in *" $name "*) echo "update_bound $name: skipped (UB_SKIP)"; return ;; esac
     echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
     timeout $((left < 200 ? left : 200)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
-      --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced)|Error"; }
+      --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced|  with)|Error"; }
   tp s1 --algos hcrl crl
   tp s1_matmul --algos hcrl --set energy_matmul=True
   cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
