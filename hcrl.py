@@ -2032,7 +2032,7 @@ class Run(NamedTuple):
     k_eval: jax.Array  # per seed: evaluation e uses fold_in(k_eval, e)
     progress: Optional[Progress]
     log: RunLog
-    compiled: Tuple[Callable, Callable]  # wait() for (the epoch, the evaluation) compiled, each with its seconds
+    compiling: Tuple[Callable, Callable]  # wait() for (the epoch, the evaluation) compiled, each with its seconds
 
 
 def main(args: Args) -> Dict[str, Any]:
@@ -2043,7 +2043,7 @@ def main(args: Args) -> Dict[str, Any]:
     stop.install()
     try:
         if run.args.eval_only:
-            res = evaluate_seeds(run.compiled[1]()[0], run, ts, 0)
+            res = evaluate_seeds(run.compiling[1]()[0], run, ts, 0)
             run.log.record(res, {}, {})
             run.log.final(res)
             run.log.summary["status"] = "eval_only"
@@ -2098,8 +2098,8 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
         ck = ck._replace(leaves=None)  # the host copy is not needed once the state is on the devices
         what = f"resume {run_dir} at {ck.manifest['env_steps']:,} env steps (epoch {ck.manifest['epochs_done']})"
     # every file and flag checked: the epoch and the evaluation compile from here on, beside the init
-    compiled = compile_beside(fns, shapes(template, train.specs, args.num_devices),
-                              shapes(k_eval, whole, args.num_devices), args)
+    compiling = compile_beside(fns, shapes(template, train.specs, args.num_devices),
+                               shapes(k_eval, whole, args.num_devices), args)
     os.makedirs(run_dir, exist_ok=True)
     print(f"{what}: {plan['total_env_steps']:,} env steps "
           f"({plan['prefill_env_steps']:,} prefill + {args.num_evals} epochs x {plan['env_steps_per_epoch']:,}), "
@@ -2110,7 +2110,7 @@ def start(args: Args) -> Tuple[Run, TrainState, bool]:
         if loaded is not None:
             ts = ts._replace(params=jax.tree.map(lambda x: jnp.broadcast_to(x, (args.num_seeds,) + x.shape), loaded))
     log = RunLog(args, flags, run_dir, plan, seeds, train.updates_per_step, t_start, ck and ck.manifest)
-    return Run(args, env, plan, train, fns, k_eval, progress, log, compiled), ts, ck is not None
+    return Run(args, env, plan, train, fns, k_eval, progress, log, compiling), ts, ck is not None
 
 
 def compile_beside(fns, state, keys, args: Args) -> Tuple[Callable, Callable]:
@@ -2148,7 +2148,7 @@ def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[st
         log.env_steps = plan["prefill_env_steps"]
         seg["prefill_s"] = time.time() - t0
         print(f"prefill: {log.env_steps:,} env steps per seed in {seg['prefill_s']:.1f}s (compile included)", flush=True)
-    (compiled, seg["compile_s"]), (evaluate, evaluate_s) = run.compiled[0](), run.compiled[1]()
+    (compiled, seg["compile_s"]), (evaluate, evaluate_s) = run.compiling[0](), run.compiling[1]()
     print(f"compiled the training epoch in {seg['compile_s']:.1f}s and the evaluation in {evaluate_s:.1f}s"
           + ("" if resumed else ", beside the init and the prefill"), flush=True)
     first_epoch, loop_start, reason, res = log.done, time.time(), None, None
