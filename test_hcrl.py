@@ -1545,6 +1545,23 @@ def test_end_to_end_outputs(tmp_path, extra):
     assert seg["compile_s"] <= seg["wall_s"] and on_disk["startup_s"] == seg["startup_s"]
 
 
+@settings(max_examples=5, deadline=None)
+@given(before=st.floats(0.5, 1e4))
+def test_the_runs_clock_starts_where_main_began(tmp_path_factory, before):
+    """RunLog keeps the time main began as the run's clock (what the stop budget, elapsed_s and
+    wall_s count from), and startup_s is the time from there to the log's opening: the env, the
+    tracing, the init and the compiles begun beside it are on the clock."""
+    args, *_ = nets_and_batch()
+    started = time.time() - before
+    log = hcrl.RunLog(args, args, str(tmp_path_factory.mktemp("log")), hcrl.run_plan(args), np.arange(1, 2), 1, started)
+    try:
+        assert log.start == started and log.seg["startup_s"] == pytest.approx(before, abs=1.0)
+        log.update_totals()
+        assert log.summary["startup_s"] == log.seg["startup_s"] <= log.seg["wall_s"]
+    finally:
+        log.logger.close()
+
+
 @pytest.mark.parametrize("backend,concurrent", [("cpu", False), ("gpu", False), ("cpu", True), ("gpu", True)])
 def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend, concurrent):
     """init, prefill, the epoch and evaluate each get cpu_compiler_options() (the older fusion
@@ -1888,8 +1905,10 @@ def test_stop_and_resume_gives_the_straight_run_bit_for_bit(straight, tmp_path, 
     assert [e["env_steps"] for e in s["evals"]] == [220, 400, 580, 760]
     assert [(g["from_env_steps"], g["env_steps"], g["status"]) for g in s["segments"]] == [
         (0, 400, "done"), (400, 760, "done")]
-    for k in ("compile_s", "train_s", "wall_s"):
+    for k in ("compile_s", "train_s", "wall_s", "startup_s"):
         assert s[k] == pytest.approx(sum(g[k] for g in s["segments"])) and s["segments"][1][k] > 0
+    # each process's clock began with main: its start-up (a resume's restore too) and compile on it
+    assert all(g["startup_s"] > 0.01 and g["compile_s"] <= g["wall_s"] for g in s["segments"]), s["segments"]
     assert s["final"][hcrl.HEADLINE]["per_seed"] == s["evals"][-1][hcrl.HEADLINE]
 
 

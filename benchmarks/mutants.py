@@ -165,6 +165,13 @@ HCRL_MUTANTS = {
                          "dev.negatives)"),
     "eval_after_done": ("evaluation counts steps after the episode ended", "success = nxt.metrics[\"success\"] * active",
                         "success = nxt.metrics[\"success\"]"),
+    "clock_at_log": ("the run's clock starts where the log opens, not where main began",
+                     "train.updates_per_step, t_start, ck and ck.manifest)",
+                     "train.updates_per_step, time.time(), ck and ck.manifest)"),
+    "log_clock_now": ("RunLog's clock is its own opening", 'os.path.join(run_dir, "summary.json"), started',
+                      'os.path.join(run_dir, "summary.json"), time.time()'),
+    "concurrent_not_wired": ("--concurrent-kernels never reaches the compiler",
+                             "CONCURRENT_KERNELS if args.concurrent_kernels else None)", "None)"),
 }
 
 # name: (what breaks, old text in envs.py, new text): goal maps, success rules, and the
