@@ -110,8 +110,11 @@ RESULTS = REPO / "benchmarks" / "results" / "paper"
 DOC = REPO / "REPRODUCTION.md"
 MAX_FILES = 8  # files a device call brings back from $OUT
 DEFAULT_TOTAL = 10_000_000  # hcrl.Args.total_env_steps (selftest checks it)
-STARTUP_S = 20.0  # Python and the imports before hcrl.py's main starts its budget clock (the env and the
-# init are on that clock since 2026-12-22; before, the 24-38 s of BENCHMARKS.md §21 lay outside it)
+STARTUP_S = 20.0  # a process's seconds before hcrl.py's clock, as the estimates below were calibrated
+# (Python, the imports, the env and the init; BENCHMARKS.md §21 measured 24-38 s)
+# of those, what hcrl.py's clock holds since 2026-12-22 (the env, the tracing and the init's compile,
+# about 10 s on an H100: §21), so the budget a process is given on its own clock grows by as much
+ON_CLOCK_S = 10.0
 MIN_LEFT_S = 120.0  # below this a fresh run cannot compile, prefill and train one epoch
 GRACE_S = 20.0  # after a SIGTERM, hcrl.py finishes its epoch and checkpoints; then it is killed
 DONE, PAUSED_EXIT = 0, 75  # hcrl.py's exit codes: done, paused by --stop-after-seconds
@@ -801,7 +804,7 @@ def next_command(group: Group, work: Path, results: Path, left: float, chunk: Op
     models = models_in(work_dir / "models")
     # every process pauses in time, and prints no in-epoch progress lines: the harness shows only
     # evaluations, and the progress callback would keep the epoch out of the compile cache (Job)
-    stop = ["--stop-after-seconds", f"{max(1.0, min(chunk or math.inf, left - STARTUP_S)):.0f}",
+    stop = ["--stop-after-seconds", f"{max(1.0, min(chunk or math.inf, left - STARTUP_S + ON_CLOCK_S)):.0f}",
             "--progress-every", "0"]
     base = [sys.executable, str(REPO / "hcrl.py")]
     if summary is not None:
