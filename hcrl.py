@@ -2125,7 +2125,7 @@ def compile_beside(fns, state, keys, args: Args) -> Tuple[Callable, Callable]:
 
 
 def evaluate_seeds(evaluate, run: Run, ts: TrainState, index: int) -> Dict[str, np.ndarray]:
-    """evaluate (run.fns[3], or its compiled program) on each seed's index-th evaluation key."""
+    """The compiled evaluation (compile_beside's) on each seed's index-th evaluation key."""
     k = jax.vmap(lambda k: jax.random.fold_in(k, index))(run.k_eval)
     r = interruptible(lambda: jax.device_get(evaluate(ts.params["actor"], k)))
     return {m: np.asarray(v) for m, v in r.items()}
