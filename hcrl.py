@@ -173,6 +173,11 @@ class Args:
     """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side instead of one
     after another, its default (xla_gpu_command_buffer_scheduling_mode CONCURRENT, not LHS). The
     same kernels, so the same numbers (speed only; BENCHMARKS.md §22). No effect on a CPU"""
+    pallas_mlp: bool = False
+    """GPU: every MLP (encoders, actor, Q) as one Pallas (Triton) kernel forward and one backward
+    beside its weights' products, where XLA runs about 12 kernels per MLP (BENCHMARKS.md §23). The
+    same maths, rounded in another order (speed only). Needs --n-hidden 2, no --layer-norm and a
+    power-of-two --hidden-dim; on a CPU the plain MLP runs, as the start-up line says"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -227,6 +232,9 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     args = dataclasses.replace(args, backend=env.backend)
     if args.energy == "auto" and args.algo not in BASELINES:
         args = dataclasses.replace(args, energy=env.energy)
+    if args.pallas_mlp and jax.default_backend() != "gpu":  # the kernels are Triton's, a GPU's
+        print(f"--pallas-mlp: no GPU here ({jax.default_backend()}), so the plain MLP runs (the same maths)")
+        args = dataclasses.replace(args, pallas_mlp=False)
     return args
 
 
@@ -308,6 +316,11 @@ def shape_errors(args: Args) -> list:
         if args.num_devices > 0 and getattr(args, name) % args.num_devices:
             errors.append(f"{cli_flag(name)} {getattr(args, name)} must be divisible by "
                           f"--num-devices {args.num_devices}")
+    if args.pallas_mlp and (args.n_hidden != 2 or args.layer_norm or args.hidden_dim < 16
+                            or args.hidden_dim & (args.hidden_dim - 1)):
+        errors.append(f"--pallas-mlp fuses MLPs of two hidden layers of a power-of-two width >= 16 without "
+                      f"LayerNorm: got --n-hidden {args.n_hidden}, --hidden-dim {args.hidden_dim}, "
+                      f"--layer-norm {args.layer_norm}")
     if args.global_negatives and (args.num_devices == 1 or args.algo in BASELINES):
         errors.append("--global-negatives gathers contrastive negatives across devices: it needs "
                       "--num-devices > 1 and --algo hcrl or crl")
@@ -342,9 +355,12 @@ class MLP(nn.Module):
     hidden_dim: int = 256
     n_hidden: int = 2
     layer_norm: bool = False
+    kernels: Literal["xla", "pallas", "interpret"] = "xla"  # --pallas-mlp (speed only, below)
 
     @nn.compact
     def __call__(self, x):
+        if self.kernels != "xla" and not self.is_initializing():  # the same parameters, read whole
+            return pallas_mlp(self.variables["params"], x, interpret=self.kernels == "interpret")
         for _ in range(self.n_hidden):
             x = nn.Dense(self.hidden_dim, kernel_init=INIT)(x)
             if self.layer_norm:
@@ -362,10 +378,11 @@ class Actor(nn.Module):
     action_dim: int
     hidden_dim: int = 256
     n_hidden: int = 2
+    kernels: str = "xla"
 
     @nn.compact
     def __call__(self, obs):
-        h = MLP(2 * self.action_dim, self.hidden_dim, self.n_hidden)(obs)
+        h = MLP(2 * self.action_dim, self.hidden_dim, self.n_hidden, kernels=self.kernels)(obs)
         mean, raw = jnp.split(h, 2, axis=-1)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1)
         return mean, log_std
@@ -391,15 +408,128 @@ class Nets(NamedTuple):
 
 
 def make_nets(args: Args, action_dim: int) -> Nets:
-    enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm)
+    kernels = "pallas" if args.pallas_mlp else "xla"
+    enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm, kernels=kernels)
     first = args.intermediate_dim if args.algo == "hcrl" else args.repr_dim  # CRL's psi maps to the goal space
     return Nets(MLP(first, **enc), MLP(args.intermediate_dim, **enc), MLP(args.repr_dim, **enc),
-                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden),
+                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden, kernels),
                 MLP(1, **enc) if args.algo in BASELINES else None)
 
 
 def sa(s, a):
     return jnp.concatenate([s, a], axis=-1)
+
+
+# -----------------------------------------------------------------------------------------
+# SPEED ONLY (--pallas-mlp): an MLP of two hidden layers as one GPU kernel forward and one
+# backward (plus its weights' products), where XLA runs about 3 and 9 kernels that each take a
+# floor of ~1.6 us (BENCHMARKS.md §22, §23). The maths of MLP.__call__, rounded in another order.
+# A reader of HCRL can skip this block.
+# -----------------------------------------------------------------------------------------
+PALLAS_ROWS = 32  # rows of x per program (the grid runs over blocks of rows)
+PALLAS_SLICE = 64  # width of the column slices each product is cut into: its operands stay small
+
+
+def swish_grad(z):
+    """d swish(z) / dz, swish(z) = z sigmoid(z)."""
+    s = jax.nn.sigmoid(z)
+    return s * (1 + z * (1 - s))
+
+
+def _slices(width: int):
+    step = min(PALLAS_SLICE, width)
+    return [slice(k, k + step) for k in range(0, width, step)]
+
+
+def _t(a, b):
+    """a b^T without materialising b^T."""
+    return jax.lax.dot_general(a, b, (((1,), (1,)), ((), ())))
+
+
+def _mlp_forward_kernel(x, w1, b1, w2, b2, w3, b3, out, z1_out, z2_out):
+    """One block of rows: z1 = x w1 + b1, z2 = swish(z1) w2 + b2, out = swish(z2) w3 + b3. Layer 2
+    is made a column slice at a time, each slice taken at once by layer 3 (its rows of w3), so no
+    hidden x hidden product is held whole; z1 and z2 are kept for the backward pass."""
+    z1 = sum(jnp.dot(x[:, k], w1[k, :]) for k in _slices(x.shape[1])) + b1[...]
+    z1_out[...] = z1
+    h1, y = jax.nn.swish(z1), b3[...]
+    for c in _slices(w2.shape[1]):
+        z2 = jnp.dot(h1, w2[:, c]) + b2[c]
+        z2_out[:, c] = z2
+        y = y + jnp.dot(jax.nn.swish(z2), w3[c, :])
+    out[...] = y
+
+
+def _mlp_backward_kernel(dy, z1, z2, w1, w2, w3, dx_out, dz1_out, dz2_out):
+    """The same block of rows backward: every gradient that stays in the block's rows (dz2, dz1,
+    dx); the weights' gradients sum over all rows and are left to XLA's products."""
+    dy, dh1 = dy[...], 0.0
+    for c in _slices(w2.shape[1]):
+        dz2 = _t(dy, w3[c, :]) * swish_grad(z2[:, c])
+        dz2_out[:, c] = dz2
+        dh1 = dh1 + _t(dz2, w2[:, c])
+    dz1 = dh1 * swish_grad(z1[...])
+    dz1_out[...] = dz1
+    for k in _slices(w1.shape[0]):
+        dx_out[:, k] = _t(dz1, w1[k, :])
+
+
+def _pallas_call(kernel, rows_in: int, ins, out_widths, interpret: bool):
+    """kernel over blocks of PALLAS_ROWS rows: the first rows_in inputs and every output are cut
+    into those blocks, the other inputs (weights) are read whole by every program."""
+    from jax.experimental import pallas as pl_
+    from jax.experimental.pallas import triton as pltriton
+    n = ins[0].shape[0]
+    rows = lambda w: pl_.BlockSpec((PALLAS_ROWS, w), lambda i: (i, 0))
+    whole = lambda a: pl_.BlockSpec(a.shape, lambda i: (0,) * a.ndim)
+    specs = [rows(a.shape[1]) if j < rows_in else whole(a) for j, a in enumerate(ins)]
+    return pl_.pallas_call(
+        kernel, grid=(n // PALLAS_ROWS,), in_specs=specs, out_specs=[rows(w) for w in out_widths],
+        out_shape=[jax.ShapeDtypeStruct((n, w), ins[0].dtype) for w in out_widths], interpret=interpret,
+        compiler_params=pltriton.CompilerParams(num_warps=4, num_stages=1))(*ins)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
+def _mlp_kernels(x, w1, b1, w2, b2, w3, b3, interpret):
+    return _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret)[0]
+
+
+def _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret):
+    y, z1, z2 = _pallas_call(_mlp_forward_kernel, 1, (x, w1, b1, w2, b2, w3, b3),
+                             (w3.shape[1], w2.shape[0], w2.shape[1]), interpret)
+    return y, (x, z1, z2, w1, w2, w3)
+
+
+def _mlp_backward(interpret, saved, dy):
+    x, z1, z2, w1, w2, w3 = saved
+    dx, dz1, dz2 = _pallas_call(_mlp_backward_kernel, 3, (dy, z1, z2, w1, w2, w3),
+                                (w1.shape[0], w2.shape[0], w2.shape[1]), interpret)
+    h1, h2 = jax.nn.swish(z1), jax.nn.swish(z2)
+    return dx, x.T @ dz1, dz1.sum(0), h1.T @ dz2, dz2.sum(0), h2.T @ dy, dy.sum(0)
+
+
+_mlp_kernels.defvjp(_mlp_forward, _mlp_backward)
+
+
+def pallas_mlp(params, x, interpret: bool = False):
+    """MLP.__call__ with n_hidden 2 and no LayerNorm, through the two kernels. Triton wants every
+    block's size a power of two: rows, inputs and outputs are padded with zeros, which change
+    nothing (a zero input column meets a zero row of w1; padded rows and outputs are cut off, and
+    their zero cotangents add nothing to any gradient). interpret: Pallas's interpreter (a CPU)."""
+    (w1, b1), (w2, b2), (w3, b3) = [(params[f"Dense_{i}"]["kernel"], params[f"Dense_{i}"]["bias"])
+                                    for i in range(3)]
+    lead, d_in, d_out = x.shape[:-1], x.shape[-1], w3.shape[1]
+    x = x.reshape(-1, d_in)
+    n = x.shape[0]
+    pad_rows, pad_in, pad_out = -n % PALLAS_ROWS, pow2(d_in) - d_in, pow2(d_out) - d_out
+    y = _mlp_kernels(jnp.pad(x, ((0, pad_rows), (0, pad_in))), jnp.pad(w1, ((0, pad_in), (0, 0))), b1,
+                     w2, b2, jnp.pad(w3, ((0, 0), (0, pad_out))), jnp.pad(b3, (0, pad_out)), interpret)
+    return y[:n, :d_out].reshape(*lead, d_out)
+
+
+def pow2(n: int) -> int:
+    """The least power of two >= n and >= 16 (Triton's smallest product)."""
+    return max(16, 1 << (n - 1).bit_length())
 
 
 # =========================================================================================

@@ -26,11 +26,11 @@
 #                   seed); hcrl with --energy-matmul; hcrl and crl with the command buffers' kernels
 #                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
 #                   such row also times the default in its process and compares the outputs bit for
-#                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; hcrl with loops in the graphs
+#                   bit: BENCHMARKS §22); hcrl with --pallas-mlp, without and with that (§23); hcrl at 5 seeds, without and with that; hcrl with loops in the graphs
 #                   too; hcrl at 5 seeds with --energy-matmul; hcrl on
 #                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
-#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,
+#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,pallas,pallas_concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
 #                   UB_SKIP: names not to run again on the same card (s1 and s1_matmul ran on an H200,
 #                   BENCHMARKS §22: UB_SKIP="s1 s1_matmul" on an H200 only, since figures compare only
@@ -150,6 +150,10 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp s1_matmul --algos hcrl --set energy_matmul=True
   cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
   tp concurrent --algos hcrl $cc
+  # --pallas-mlp (BENCHMARKS §23): every MLP as a fused forward and backward kernel, right after
+  # `concurrent`, whose in-process default is the same machine's figure to compare with
+  tp pallas --algos hcrl --set pallas_mlp=True
+  tp pallas_concurrent --algos hcrl --set pallas_mlp=True $cc
   tp concurrent_crl --algos crl $cc
   tp s5 --algos hcrl --num-seeds 5
   tp s5_concurrent --algos hcrl --num-seeds 5 $cc
