@@ -324,8 +324,8 @@ def test_pallas_mlp_flag_checks_its_networks_and_runs_the_plain_mlp_on_a_cpu(cap
 
 def test_pallas_mlp_lowers_to_triton_kernels_for_a_gpu():
     """The kernels pass Pallas's Triton lowering (blocks of power-of-two sizes, ops it can
-    lower), checked without a GPU by exporting a gradient for CUDA: one forward and one backward
-    kernel per MLP, also with a seed axis (vmap). Triton's own compile (shared memory, registers)
+    lower), checked without a GPU by exporting a gradient for CUDA: per MLP one forward kernel and
+    two backward (the rows' gradients, the weights'), also with a seed axis (vmap). Triton's own compile (shared memory, registers)
     happens only on a GPU (BENCHMARKS.md §23)."""
     from jax import export
     m = hcrl.MLP(128, 256, kernels="pallas")
@@ -337,8 +337,9 @@ def test_pallas_mlp_lowers_to_triton_kernels_for_a_gpu():
         exported = export.export(jax.jit(jax.vmap(grad) if lead else grad), platforms=["cuda"], disabled_checks=[
             export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(p, x)
         text = exported.mlir_module()
-        assert re.findall(r'name = "(_mlp_\w+_kernel)"', text) == ["_mlp_forward_kernel", "_mlp_backward_kernel"]
-        assert text.count("stablehlo.custom_call @__gpu$xla.gpu.triton") == 2
+        assert re.findall(r'name = "(_mlp_\w+_kernel)"', text) == [
+            "_mlp_forward_kernel", "_mlp_backward_kernel", "_mlp_weight_grads_kernel"]
+        assert text.count("stablehlo.custom_call @__gpu$xla.gpu.triton") == 3
 
 
 def test_pallas_mlp_trains_as_the_mlp_does(monkeypatch):
