@@ -175,9 +175,9 @@ class Args:
     same kernels, so the same numbers (speed only; BENCHMARKS.md §22). No effect on a CPU"""
     pallas_mlp: bool = False
     """GPU: every MLP (encoders, actor, Q) as three Pallas (Triton) kernels, one forward and two
-    backward, where XLA runs about 12 kernels per MLP (BENCHMARKS.md §23). The
-    same maths, rounded in another order (speed only). Needs --n-hidden 2, no --layer-norm and a
-    power-of-two --hidden-dim; on a CPU the plain MLP runs, as the start-up line says"""
+    backward, where XLA runs about 12 kernels per MLP (BENCHMARKS.md §23). The same maths, rounded
+    in another order (speed only). Needs --n-hidden 2, no --layer-norm and a power-of-two
+    --hidden-dim; on a CPU the plain MLP runs, as the start-up line says"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -423,7 +423,8 @@ def sa(s, a):
 # -----------------------------------------------------------------------------------------
 # SPEED ONLY (--pallas-mlp): an MLP of two hidden layers as one GPU kernel forward and two
 # backward (the rows' gradients, the weights'), where XLA runs about 3 and 9 kernels that each
-# take a floor of ~1.6 us (BENCHMARKS.md §22, §23). The maths of MLP.__call__, rounded in another order.
+# take a floor of ~1.6 us (BENCHMARKS.md §22, §23). The maths of MLP.__call__, rounded in another
+# order. Pallas is imported where a kernel is built, so a jax without it runs every other path.
 # A reader of HCRL can skip this block.
 # -----------------------------------------------------------------------------------------
 PALLAS_ROWS = 32  # rows of x per program (the grid runs over blocks of rows)

@@ -4,6 +4,7 @@ Identities are checked against naive Python references on random inputs (hypothe
 gradients that must vanish are checked to be exactly zero, those that must flow to be non-zero.
 """
 
+import collections
 import copy
 import csv
 import dataclasses
@@ -294,7 +295,7 @@ def test_pallas_mlp_is_the_mlp_and_its_gradient(rows, d_in, d_out, hidden, lead)
     w = np.random.default_rng(0).normal(size=(*lead, rows, d_out)).astype(np.float32)
 
     def outputs_and_grads(m):
-        f = lambda p, x, w: jnp.sum(w * jnp.sin(m.apply(p, x)))
+        f = lambda p, x, w: jnp.sum(w * m.apply(p, x))  # any cotangent w: the backward is linear in it
         y, g = (lambda p, x: m.apply(p, x)), jax.grad(f, argnums=(0, 1))
         if lead:
             y, g = jax.vmap(y), jax.vmap(g)
@@ -324,22 +325,31 @@ def test_pallas_mlp_flag_checks_its_networks_and_runs_the_plain_mlp_on_a_cpu(cap
 
 def test_pallas_mlp_lowers_to_triton_kernels_for_a_gpu():
     """The kernels pass Pallas's Triton lowering (blocks of power-of-two sizes, ops it can
-    lower), checked without a GPU by exporting a gradient for CUDA: per MLP one forward kernel and
-    two backward (the rows' gradients, the weights'), also with a seed axis (vmap). Triton's own compile (shared memory, registers)
-    happens only on a GPU (BENCHMARKS.md §23)."""
+    lower), checked without a GPU by exporting for CUDA: per MLP one forward kernel and two
+    backward (the rows' gradients, the weights'), also with a seed axis (vmap); and one whole HCRL
+    update holds 23 of them (BENCHMARKS.md §23: 9 forward, 8 rows', 6 weights', the actor's score
+    dropping its unread weights' kernels). Triton's own compile (shared memory, registers) happens
+    only on a GPU."""
     from jax import export
+
+    def kernels(f, *shapes):
+        text = export.export(jax.jit(f), platforms=["cuda"], disabled_checks=[
+            export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(*shapes).mlir_module()
+        names = re.findall(r'name = "_mlp_(\w+)_kernel"', text)
+        assert len(names) == text.count("stablehlo.custom_call @__gpu$xla.gpu.triton")
+        return collections.Counter(names)
+
     m = hcrl.MLP(128, 256, kernels="pallas")
     for lead in ((), (5,)):
         x = jax.ShapeDtypeStruct((*lead, 256, 37), jnp.float32)
         init = lambda k, x: hcrl.MLP(128, 256).init(k, x)
         p = jax.eval_shape(jax.vmap(init) if lead else init, jax.ShapeDtypeStruct((*lead, 2), jnp.uint32), x)
         grad = jax.grad(lambda p, x: jnp.sum(m.apply(p, x) ** 2), argnums=(0, 1))
-        exported = export.export(jax.jit(jax.vmap(grad) if lead else grad), platforms=["cuda"], disabled_checks=[
-            export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(p, x)
-        text = exported.mlir_module()
-        assert re.findall(r'name = "(_mlp_\w+_kernel)"', text) == [
-            "_mlp_forward_kernel", "_mlp_backward_kernel", "_mlp_weight_grads_kernel"]
-        assert text.count("stablehlo.custom_call @__gpu$xla.gpu.triton") == 3
+        assert kernels(jax.vmap(grad) if lead else grad, p, x) == {"forward": 1, "backward": 1, "weight_grads": 1}
+    args, _, ts, b = nets_and_batch()
+    train = hcrl.make_train(dataclasses.replace(args, pallas_mlp=True), envs.make_env("point_mass"))
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    assert kernels(train.update, (ts.params, ts.opt), (b, key)) == {"forward": 9, "backward": 8, "weight_grads": 6}
 
 
 def test_pallas_mlp_trains_as_the_mlp_does(monkeypatch):

@@ -32,9 +32,10 @@
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
 #                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,pallas,pallas_concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
-#                   UB_SKIP: names not to run again on the same card (s1 and s1_matmul ran on an H200,
-#                   BENCHMARKS §22: UB_SKIP="s1 s1_matmul" on an H200 only, since figures compare only
-#                   within one card; each name takes 100-170 s, more at 5 seeds)
+#                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, BENCHMARKS §22; the
+#                   `concurrent` row times the default HCRL update in its own process, so on either
+#                   card UB_SKIP="s1 s1_matmul" still leaves a same-machine baseline; each name takes
+#                   100-170 s, more at 5 seeds)
 #   STAGE=env_profile  #18: where a pusher and an arm env step's time goes on the GPU, per lever
 #                   (default, command buffers for loops, their kernels scheduled concurrently, pruned
 #                   contacts, MJX solver limits; BENCHMARKS
@@ -69,11 +70,13 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next session (after 2026-12-22): update_bound FIRST, since its `concurrent` rows
-#                   may speed every later HCRL group by a quarter or more with the same numbers
-#                   (BENCHMARKS §22): `UB_SECONDS=560 [UB_SKIP="s1 s1_matmul" on an H200] STAGE=update_bound`;
-#                   if same_as_default and faster, make --concurrent-kernels the GPU default before
-#                   the reproduction's calls (--calls 2, then --calls 1)
+#                   Next session (after 2026-12-22, whose 1800 s went on failed starts): update_bound
+#                   FIRST, since its `concurrent` rows may speed every later HCRL group by a quarter or
+#                   more with the same numbers (BENCHMARKS §22), and its `pallas` rows measure §23's
+#                   fused MLPs: `UB_SKIP="s1 s1_matmul" UB_SECONDS=560 STAGE=update_bound` on either card
+#                   (the `concurrent` row times the default in its own process, the figure to compare
+#                   with); if `concurrent` is same_as_default and faster, make --concurrent-kernels the
+#                   GPU default before the reproduction's calls (--calls 2, then --calls 1)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
