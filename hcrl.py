@@ -378,7 +378,7 @@ class Actor(nn.Module):
     action_dim: int
     hidden_dim: int = 256
     n_hidden: int = 2
-    kernels: str = "xla"
+    kernels: Literal["xla", "pallas", "interpret"] = "xla"  # its MLP's (--pallas-mlp)
 
     @nn.compact
     def __call__(self, obs):
