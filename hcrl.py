@@ -437,8 +437,12 @@ def swish_grad(z):
     return s * (1 + z * (1 - s))
 
 
+def _slice_width(width: int) -> int:
+    return min(PALLAS_SLICE, width)
+
+
 def _slices(width: int):
-    step = min(PALLAS_SLICE, width)
+    step = _slice_width(width)
     return [slice(k, k + step) for k in range(0, width, step)]
 
 
@@ -484,11 +488,11 @@ def _mlp_weight_grads_kernel(x, z1, z2, dz1, dz2, dy, dw1, db1, dw2, db2, dw3, d
     j, first = pl_.program_id(0), 0
     for a, act, dz, dw, db in ((x, None, dz1, dw1, db1), (z1, jax.nn.swish, dz2, dw2, db2),
                                (z2, jax.nn.swish, dy, dw3, db3)):
-        width = min(PALLAS_SLICE, dz.shape[1])
+        width = _slice_width(dz.shape[1])
         count = dz.shape[1] // width
 
-        @pl_.when((j >= first) & (j < first + count))
-        def _(a=a, act=act, dz=dz, dw=dw, db=db, first=first, width=width):
+        @pl_.when((j >= first) & (j < first + count))  # traced here and now: no late binding
+        def _():
             cols = pl_.ds((j - first) * width, width)
 
             def add_rows(r, sums):
@@ -539,7 +543,7 @@ def _mlp_backward(interpret, saved, dy):
     dx, dz1, dz2 = _pallas_call(_mlp_backward_kernel, (dy, z1, z2, w1, w2, w3), 3,
                                 (w1.shape[0], w2.shape[0], w2.shape[1]), interpret)
     shapes = [w1.shape, w1.shape[1:], w2.shape, w2.shape[1:], w3.shape, w3.shape[1:]]
-    slices = sum(-(-w.shape[1] // PALLAS_SLICE) for w in (w1, w2, w3))
+    slices = sum(w.shape[1] // _slice_width(w.shape[1]) for w in (w1, w2, w3))  # the kernel's programs
     dw1, db1, dw2, db2, dw3, db3 = _pallas_call(_mlp_weight_grads_kernel, (x, z1, z2, dz1, dz2, dy), 0,
                                                 shapes, interpret, grid=slices)
     return dx, dw1, db1, dw2, db2, dw3, db3
