@@ -355,7 +355,7 @@ class MLP(nn.Module):
     hidden_dim: int = 256
     n_hidden: int = 2
     layer_norm: bool = False
-    kernels: Literal["xla", "pallas", "interpret"] = "xla"  # --pallas-mlp (speed only, below)
+    kernels: Literal["xla", "pallas", "interpret"] = "xla"  # --pallas-mlp (SPEED ONLY, after the baselines)
 
     @nn.compact
     def __call__(self, x):
@@ -418,160 +418,6 @@ def make_nets(args: Args, action_dim: int) -> Nets:
 
 def sa(s, a):
     return jnp.concatenate([s, a], axis=-1)
-
-
-# -----------------------------------------------------------------------------------------
-# SPEED ONLY (--pallas-mlp): an MLP of two hidden layers as one GPU kernel forward and two
-# backward (the rows' gradients, the weights'), where XLA runs about 3 and 9 kernels that each
-# take a floor of ~1.6 us (BENCHMARKS.md §22, §23). The maths of MLP.__call__, rounded in another
-# order. Pallas is imported where a kernel is built, so a jax without it runs every other path.
-# A reader of HCRL can skip this block.
-# -----------------------------------------------------------------------------------------
-PALLAS_ROWS = 32  # rows of x per program (the grid runs over blocks of rows)
-PALLAS_SLICE = 64  # width of the column slices each product is cut into: its operands stay small
-
-
-def swish_grad(z):
-    """d swish(z) / dz, swish(z) = z sigmoid(z)."""
-    s = jax.nn.sigmoid(z)
-    return s * (1 + z * (1 - s))
-
-
-def _slice_width(width: int) -> int:
-    return min(PALLAS_SLICE, width)
-
-
-def _slices(width: int):
-    step = _slice_width(width)
-    return [slice(k, k + step) for k in range(0, width, step)]
-
-
-def _t(a, b):
-    """a b^T without materialising b^T."""
-    return jax.lax.dot_general(a, b, (((1,), (1,)), ((), ())))
-
-
-def _mlp_forward_kernel(x, w1, b1, w2, b2, w3, b3, out, z1_out, z2_out):
-    """One block of rows: z1 = x w1 + b1, z2 = swish(z1) w2 + b2, out = swish(z2) w3 + b3. Layer 2
-    is made a column slice at a time, each slice taken at once by layer 3 (its rows of w3), so no
-    hidden x hidden product is held whole; z1 and z2 are kept for the backward pass."""
-    z1 = sum(jnp.dot(x[:, k], w1[k, :]) for k in _slices(x.shape[1])) + b1[...]
-    z1_out[...] = z1
-    h1, y = jax.nn.swish(z1), b3[...]
-    for c in _slices(w2.shape[1]):
-        z2 = jnp.dot(h1, w2[:, c]) + b2[c]
-        z2_out[:, c] = z2
-        y = y + jnp.dot(jax.nn.swish(z2), w3[c, :])
-    out[...] = y
-
-
-def _mlp_backward_kernel(dy, z1, z2, w1, w2, w3, dx_out, dz1_out, dz2_out):
-    """The same block of rows backward, every gradient that stays within the block's rows:
-    dz2 = (dy w3^T) swish'(z2), dz1 = (dz2 w2^T) swish'(z1), dx = dz1 w1^T."""
-    dy, dh1 = dy[...], 0.0
-    for c in _slices(w2.shape[1]):
-        dz2 = _t(dy, w3[c, :]) * swish_grad(z2[:, c])
-        dz2_out[:, c] = dz2
-        dh1 = dh1 + _t(dz2, w2[:, c])
-    dz1 = dh1 * swish_grad(z1[...])
-    dz1_out[...] = dz1
-    for k in _slices(w1.shape[0]):
-        dx_out[:, k] = _t(dz1, w1[k, :])
-
-
-def _mlp_weight_grads_kernel(x, z1, z2, dz1, dz2, dy, dw1, db1, dw2, db2, dw3, db3):
-    """The weights' gradients, which sum over every row: each program makes one column slice of
-    one layer's dW = a^T dz and db = the column sums of dz (a = x, swish(z1), swish(z2) for the
-    layers' inputs), reading all rows a block at a time. Program j takes the j-th slice of the
-    layers' slices in order (layer 1's first)."""
-    from jax.experimental import pallas as pl_
-    j, first = pl_.program_id(0), 0
-    for a, act, dz, dw, db in ((x, None, dz1, dw1, db1), (z1, jax.nn.swish, dz2, dw2, db2),
-                               (z2, jax.nn.swish, dy, dw3, db3)):
-        width = _slice_width(dz.shape[1])
-        count = dz.shape[1] // width
-
-        @pl_.when((j >= first) & (j < first + count))  # traced here and now: no late binding
-        def _():
-            cols = pl_.ds((j - first) * width, width)
-
-            def add_rows(r, sums):
-                rows = pl_.ds(r * PALLAS_ROWS, PALLAS_ROWS)
-                a_r, dz_r = a[rows, :], dz[rows, cols]
-                a_r = act(a_r) if act else a_r
-                return sums[0] + jax.lax.dot_general(a_r, dz_r, (((0,), (0,)), ((), ()))), sums[1] + dz_r.sum(0)
-
-            zeros = (jnp.zeros((a.shape[1], width), jnp.float32), jnp.zeros((width,), jnp.float32))
-            dw_c, db_c = jax.lax.fori_loop(0, a.shape[0] // PALLAS_ROWS, add_rows, zeros)
-            dw[:, cols], db[cols] = dw_c, db_c
-        first += count
-
-
-def _pallas_call(kernel, ins, row_blocks: int, outs, interpret: bool, grid=None):
-    """kernel over blocks of PALLAS_ROWS rows: the first row_blocks inputs and every output
-    ((rows, width) for an int width) are cut into those blocks, the other inputs are read whole by
-    every program. grid given: every input and output is whole (shapes in outs), the kernel slices."""
-    from jax.experimental import pallas as pl_
-    from jax.experimental.pallas import triton as pltriton
-    n = ins[0].shape[0]
-    rows = lambda w: pl_.BlockSpec((PALLAS_ROWS, w), lambda i: (i, 0))
-    whole = lambda shape: pl_.BlockSpec(shape, lambda i: (0,) * len(shape))
-    if grid is None:
-        in_specs = [rows(a.shape[1]) if j < row_blocks else whole(a.shape) for j, a in enumerate(ins)]
-        out_specs, shapes, grid = [rows(w) for w in outs], [(n, w) for w in outs], n // PALLAS_ROWS
-    else:
-        in_specs, out_specs, shapes = [whole(a.shape) for a in ins], [whole(s) for s in outs], outs
-    return pl_.pallas_call(
-        kernel, grid=(grid,), in_specs=in_specs, out_specs=out_specs,
-        out_shape=[jax.ShapeDtypeStruct(s, ins[0].dtype) for s in shapes], interpret=interpret,
-        compiler_params=pltriton.CompilerParams(num_warps=4, num_stages=1))(*ins)
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
-def _mlp_kernels(x, w1, b1, w2, b2, w3, b3, interpret):
-    return _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret)[0]
-
-
-def _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret):
-    y, z1, z2 = _pallas_call(_mlp_forward_kernel, (x, w1, b1, w2, b2, w3, b3), 1,
-                             (w3.shape[1], w2.shape[0], w2.shape[1]), interpret)
-    return y, (x, z1, z2, w1, w2, w3)
-
-
-def _mlp_backward(interpret, saved, dy):
-    x, z1, z2, w1, w2, w3 = saved
-    dx, dz1, dz2 = _pallas_call(_mlp_backward_kernel, (dy, z1, z2, w1, w2, w3), 3,
-                                (w1.shape[0], w2.shape[0], w2.shape[1]), interpret)
-    shapes = [w1.shape, w1.shape[1:], w2.shape, w2.shape[1:], w3.shape, w3.shape[1:]]
-    slices = sum(w.shape[1] // _slice_width(w.shape[1]) for w in (w1, w2, w3))  # the kernel's programs
-    dw1, db1, dw2, db2, dw3, db3 = _pallas_call(_mlp_weight_grads_kernel, (x, z1, z2, dz1, dz2, dy), 0,
-                                                shapes, interpret, grid=slices)
-    return dx, dw1, db1, dw2, db2, dw3, db3
-
-
-_mlp_kernels.defvjp(_mlp_forward, _mlp_backward)
-
-
-def pallas_mlp(params, x, interpret: bool = False):
-    """MLP.__call__ with n_hidden 2 and no LayerNorm, through the three kernels. Triton wants every
-    block's size a power of two: rows (to a power of two >= PALLAS_ROWS), inputs and outputs are
-    padded with zeros, which change nothing (a zero input column meets a zero row of w1; padded
-    rows and outputs are cut off, and their zero cotangents add nothing to any gradient).
-    interpret: Pallas's interpreter (a CPU)."""
-    (w1, b1), (w2, b2), (w3, b3) = [(params[f"Dense_{i}"]["kernel"], params[f"Dense_{i}"]["bias"])
-                                    for i in range(3)]
-    lead, d_in, d_out = x.shape[:-1], x.shape[-1], w3.shape[1]
-    x = x.reshape(-1, d_in)
-    n = x.shape[0]
-    pad_rows, pad_in, pad_out = pow2(n, PALLAS_ROWS) - n, pow2(d_in) - d_in, pow2(d_out) - d_out
-    y = _mlp_kernels(jnp.pad(x, ((0, pad_rows), (0, pad_in))), jnp.pad(w1, ((0, pad_in), (0, 0))), b1,
-                     w2, b2, jnp.pad(w3, ((0, 0), (0, pad_out))), jnp.pad(b3, (0, pad_out)), interpret)
-    return y[:n, :d_out].reshape(*lead, d_out)
-
-
-def pow2(n: int, least: int = 16) -> int:
-    """The least power of two >= n and >= least (16: Triton's smallest product)."""
-    return max(least, 1 << (n - 1).bit_length())
 
 
 # =========================================================================================
@@ -1535,6 +1381,160 @@ def td3(args: Args, env: envs_lib.GoalEnv, dev: Devices) -> Algorithm:
 
 # Every --algo's record builder (args, env, devices) -> Algorithm
 ALGORITHMS = {"hcrl": contrastive, "crl": contrastive, "sac": sac, "sac_her": sac, "td3": td3, "td3_her": td3}
+
+
+# =========================================================================================
+# SPEED ONLY (--pallas-mlp): MLP.__call__ with two hidden layers as one GPU kernel forward and
+# two backward (the rows' gradients, the weights'), where XLA runs about 3 and 9 small kernels
+# that each wait out a launch floor of about 1.6 us. The same maths, rounded in another order.
+# Pallas is imported where a kernel is built, so a jax without it runs every other path. A
+# reader of HCRL can skip this section.
+# =========================================================================================
+PALLAS_ROWS = 32  # rows of x per program (the grid runs over blocks of rows)
+PALLAS_SLICE = 64  # width of the column slices each product is cut into: its operands stay small
+
+
+def swish_grad(z):
+    """d swish(z) / dz, swish(z) = z sigmoid(z)."""
+    s = jax.nn.sigmoid(z)
+    return s * (1 + z * (1 - s))
+
+
+def _slice_width(width: int) -> int:
+    return min(PALLAS_SLICE, width)
+
+
+def _slices(width: int):
+    step = _slice_width(width)
+    return [slice(k, k + step) for k in range(0, width, step)]
+
+
+def _t(a, b):
+    """a b^T without materialising b^T."""
+    return jax.lax.dot_general(a, b, (((1,), (1,)), ((), ())))
+
+
+def _mlp_forward_kernel(x, w1, b1, w2, b2, w3, b3, out, z1_out, z2_out):
+    """One block of rows: z1 = x w1 + b1, z2 = swish(z1) w2 + b2, out = swish(z2) w3 + b3. Layer 2
+    is made a column slice at a time, each slice taken at once by layer 3 (its rows of w3), so no
+    hidden x hidden product is held whole; z1 and z2 are kept for the backward pass."""
+    z1 = sum(jnp.dot(x[:, k], w1[k, :]) for k in _slices(x.shape[1])) + b1[...]
+    z1_out[...] = z1
+    h1, y = jax.nn.swish(z1), b3[...]
+    for c in _slices(w2.shape[1]):
+        z2 = jnp.dot(h1, w2[:, c]) + b2[c]
+        z2_out[:, c] = z2
+        y = y + jnp.dot(jax.nn.swish(z2), w3[c, :])
+    out[...] = y
+
+
+def _mlp_backward_kernel(dy, z1, z2, w1, w2, w3, dx_out, dz1_out, dz2_out):
+    """The same block of rows backward, every gradient that stays within the block's rows:
+    dz2 = (dy w3^T) swish'(z2), dz1 = (dz2 w2^T) swish'(z1), dx = dz1 w1^T."""
+    dy, dh1 = dy[...], 0.0
+    for c in _slices(w2.shape[1]):
+        dz2 = _t(dy, w3[c, :]) * swish_grad(z2[:, c])
+        dz2_out[:, c] = dz2
+        dh1 = dh1 + _t(dz2, w2[:, c])
+    dz1 = dh1 * swish_grad(z1[...])
+    dz1_out[...] = dz1
+    for k in _slices(w1.shape[0]):
+        dx_out[:, k] = _t(dz1, w1[k, :])
+
+
+def _mlp_weight_grads_kernel(x, z1, z2, dz1, dz2, dy, dw1, db1, dw2, db2, dw3, db3):
+    """The weights' gradients, which sum over every row: each program makes one column slice of
+    one layer's dW = a^T dz and db = the column sums of dz (a = x, swish(z1), swish(z2) for the
+    layers' inputs), reading all rows a block at a time. Program j takes the j-th slice of the
+    layers' slices in order (layer 1's first)."""
+    from jax.experimental import pallas as pl_
+    j, first = pl_.program_id(0), 0
+    for a, act, dz, dw, db in ((x, None, dz1, dw1, db1), (z1, jax.nn.swish, dz2, dw2, db2),
+                               (z2, jax.nn.swish, dy, dw3, db3)):
+        width = _slice_width(dz.shape[1])
+        count = dz.shape[1] // width
+
+        @pl_.when((j >= first) & (j < first + count))  # traced here and now: no late binding
+        def _():
+            cols = pl_.ds((j - first) * width, width)
+
+            def add_rows(r, sums):
+                rows = pl_.ds(r * PALLAS_ROWS, PALLAS_ROWS)
+                a_r, dz_r = a[rows, :], dz[rows, cols]
+                a_r = act(a_r) if act else a_r
+                return sums[0] + jax.lax.dot_general(a_r, dz_r, (((0,), (0,)), ((), ()))), sums[1] + dz_r.sum(0)
+
+            zeros = (jnp.zeros((a.shape[1], width), jnp.float32), jnp.zeros((width,), jnp.float32))
+            dw_c, db_c = jax.lax.fori_loop(0, a.shape[0] // PALLAS_ROWS, add_rows, zeros)
+            dw[:, cols], db[cols] = dw_c, db_c
+        first += count
+
+
+def _pallas_call(kernel, ins, row_blocks: int, outs, interpret: bool, grid=None):
+    """kernel over blocks of PALLAS_ROWS rows: the first row_blocks inputs and every output
+    ((rows, width) for an int width) are cut into those blocks, the other inputs are read whole by
+    every program. grid given: every input and output is whole (shapes in outs), the kernel slices."""
+    from jax.experimental import pallas as pl_
+    from jax.experimental.pallas import triton as pltriton
+    n = ins[0].shape[0]
+    rows = lambda w: pl_.BlockSpec((PALLAS_ROWS, w), lambda i: (i, 0))
+    whole = lambda shape: pl_.BlockSpec(shape, lambda i: (0,) * len(shape))
+    if grid is None:
+        in_specs = [rows(a.shape[1]) if j < row_blocks else whole(a.shape) for j, a in enumerate(ins)]
+        out_specs, shapes, grid = [rows(w) for w in outs], [(n, w) for w in outs], n // PALLAS_ROWS
+    else:
+        in_specs, out_specs, shapes = [whole(a.shape) for a in ins], [whole(s) for s in outs], outs
+    return pl_.pallas_call(
+        kernel, grid=(grid,), in_specs=in_specs, out_specs=out_specs,
+        out_shape=[jax.ShapeDtypeStruct(s, ins[0].dtype) for s in shapes], interpret=interpret,
+        compiler_params=pltriton.CompilerParams(num_warps=4, num_stages=1))(*ins)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
+def _mlp_kernels(x, w1, b1, w2, b2, w3, b3, interpret):
+    return _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret)[0]
+
+
+def _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret):
+    y, z1, z2 = _pallas_call(_mlp_forward_kernel, (x, w1, b1, w2, b2, w3, b3), 1,
+                             (w3.shape[1], w2.shape[0], w2.shape[1]), interpret)
+    return y, (x, z1, z2, w1, w2, w3)
+
+
+def _mlp_backward(interpret, saved, dy):
+    x, z1, z2, w1, w2, w3 = saved
+    dx, dz1, dz2 = _pallas_call(_mlp_backward_kernel, (dy, z1, z2, w1, w2, w3), 3,
+                                (w1.shape[0], w2.shape[0], w2.shape[1]), interpret)
+    shapes = [w1.shape, w1.shape[1:], w2.shape, w2.shape[1:], w3.shape, w3.shape[1:]]
+    slices = sum(w.shape[1] // _slice_width(w.shape[1]) for w in (w1, w2, w3))  # the kernel's programs
+    dw1, db1, dw2, db2, dw3, db3 = _pallas_call(_mlp_weight_grads_kernel, (x, z1, z2, dz1, dz2, dy), 0,
+                                                shapes, interpret, grid=slices)
+    return dx, dw1, db1, dw2, db2, dw3, db3
+
+
+_mlp_kernels.defvjp(_mlp_forward, _mlp_backward)
+
+
+def pallas_mlp(params, x, interpret: bool = False):
+    """MLP.__call__ with n_hidden 2 and no LayerNorm, through the three kernels. Triton wants every
+    block's size a power of two: rows (to a power of two >= PALLAS_ROWS), inputs and outputs are
+    padded with zeros, which change nothing (a zero input column meets a zero row of w1; padded
+    rows and outputs are cut off, and their zero cotangents add nothing to any gradient).
+    interpret: Pallas's interpreter (a CPU)."""
+    (w1, b1), (w2, b2), (w3, b3) = [(params[f"Dense_{i}"]["kernel"], params[f"Dense_{i}"]["bias"])
+                                    for i in range(3)]
+    lead, d_in, d_out = x.shape[:-1], x.shape[-1], w3.shape[1]
+    x = x.reshape(-1, d_in)
+    n = x.shape[0]
+    pad_rows, pad_in, pad_out = pow2(n, PALLAS_ROWS) - n, pow2(d_in) - d_in, pow2(d_out) - d_out
+    y = _mlp_kernels(jnp.pad(x, ((0, pad_rows), (0, pad_in))), jnp.pad(w1, ((0, pad_in), (0, 0))), b1,
+                     w2, b2, jnp.pad(w3, ((0, 0), (0, pad_out))), jnp.pad(b3, (0, pad_out)), interpret)
+    return y[:n, :d_out].reshape(*lead, d_out)
+
+
+def pow2(n: int, least: int = 16) -> int:
+    """The least power of two >= n and >= least (16: Triton's smallest product)."""
+    return max(least, 1 << (n - 1).bit_length())
 
 
 # =========================================================================================
