@@ -11,8 +11,9 @@ RL environments" (2025). Environments: JaxGCRL (Bortkiewicz et al., ICLR 2025), 
 Read top to bottom: configuration; the paper's path (networks, energies and InfoNCE, Eq. 8,
 Eq. 9, Eq. 13 and the temperature, Algorithm 1's update); the trainer around it (devices, env
 glue, replay, epochs, evaluation); the TD baselines (--algo sac, sac_her, td3, td3_her) in one
-block that a reader of HCRL can skip; the run's files and signals (checkpoints, logs, progress
-lines, pausing, the memory check), which know nothing of HCRL; the run (main).
+block that a reader of HCRL can skip, and so can the next: the GPU kernels of a speed flag
+(--pallas-mlp); the run's files and signals (checkpoints, logs, progress lines, pausing, the
+memory check), which know nothing of HCRL; the run (main).
 """
 
 from __future__ import annotations
