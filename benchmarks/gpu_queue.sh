@@ -70,10 +70,12 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next session (after 2026-12-22, whose 1800 s went on failed starts): update_bound
+#                   Next session (after 2026-12-22 and 2026-12-24, whose 1800 s each went on failed
+#                   starts; on 12-24 the one machine that came was taken back mid-call and returned
+#                   nothing, 444 s lost, so first calls now ask for less, UB_SECONDS=430): update_bound
 #                   FIRST, since its `concurrent` rows may speed every later HCRL group by a quarter or
 #                   more with the same numbers (BENCHMARKS §22), and its `pallas` rows measure §23's
-#                   fused MLPs: `UB_SKIP="s1 s1_matmul" UB_SECONDS=560 STAGE=update_bound` on either card
+#                   fused MLPs: `UB_SKIP="s1 s1_matmul" UB_SECONDS=430 STAGE=update_bound` on either card
 #                   (the `concurrent` row times the default in its own process, the figure to compare
 #                   with); if `concurrent` is same_as_default and faster, make --concurrent-kernels the
 #                   GPU default before the reproduction's calls (--calls 2, then --calls 1)
