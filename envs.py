@@ -104,7 +104,7 @@ def mjx_reset_state(sys, q: jax.Array, qd: jax.Array):
     is never read: the trajectory from it is bit-identical to brax's init (tested), while the
     reset's program loses collision detection, the constraint assembly and the solve, about as
     large a program as one substep (a quarter of an MJX ant env step's program with its
-    auto-reset, a fifth of an arm's; BENCHMARKS.md §19). What the observations read is
+    auto-reset, a fifth of an arm's). What the observations read is
     computed: the bodies' frames (x), their velocities (xd) and the actuator forces (an arm's
     gripper force); contacts, constraint rows and qacc of the reset state itself are
     make_data's zeros."""
@@ -482,7 +482,7 @@ class Maze:
         such count over the collision functions MJX culls (its broadphase skips planes and
         height fields). MJX also computes the contacts of every kept pair, touching or not, so
         culling the far walls removes work only: the contacts left, and the motion, are the
-        same to float rounding (the sums over contacts run in another order; BENCHMARKS.md §20)."""
+        same to float rounding (the sums over contacts run in another order)."""
         walls = {model.geom(name).id for name in self.wall_names()}
         # MJX ranks pairs by the gap of their bare spheres; a pair ranked before one that can touch
         # has a gap under the largest margin sum, so every geom's reach is grown by that sum
@@ -1298,8 +1298,7 @@ class HumanoidMaze(Humanoid):
 # The MJCF's timestep 0.01 and solver (Newton, 4 iterations), with its line search cut from
 # MuJoCo's default 50 steps to 8: under vmap every solver iteration runs all of them, converged
 # or not (the 42 cut were 74% of the step's kernels), while no cheetah state seen needs more than
-# 3, so the trajectories are bit for bit JaxGCRL's (16 envs x 1000 steps of full-force strokes;
-# BENCHMARKS.md §14f).
+# 3, so the trajectories are bit for bit JaxGCRL's (16 envs x 1000 steps of full-force strokes).
 CHEETAH_PHYSICS = {"mjx": Physics(None, 5, {"opt.ls_iterations": 8})}
 
 
@@ -1807,7 +1806,7 @@ class ArmBase(PhysicsGoalEnv):
     # 0 (the equality holds the two slides together): only a limit violation of over 0.5 mm on
     # both fingers at once would close the gap. Full-force closing on nothing does that (MuJoCo's
     # limits are soft): slides at -1.9 and -2.5 mm, boxes 3.4 mm deep, in 2 of 400 env steps of
-    # bang-bang actions (BENCHMARKS.md §14g), so pruning the pair changes those states' motion.
+    # bang-bang actions, so pruning the pair changes those states' motion.
     never_touching = (("left_finger_geom", "right_finger_geom"),)
 
     def __init__(self, xml: str, backend: str = "mjx"):
@@ -2210,9 +2209,9 @@ def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False,
     """Build a registered task; unknown names fail with the list of valid ones. backend "auto"
     is the task's `default_backend`. prune_contacts: build the model without the task's
     `never_touching` pairs: fewer contacts for the collision and the solver, and the same motion
-    while the joints keep within their limits (which full-force actions can push them past,
-    BENCHMARKS.md §14g), to float32 rounding (fewer constraint rows change
-    the length of MJX's sums, so the trajectory is not bit-identical); a task without such
+    while the joints keep within their limits (which full-force actions can push them past),
+    to float32 rounding (fewer constraint rows change the length of MJX's sums, so the
+    trajectory is not bit-identical); a task without such
     pairs refuses it. substeps: `split_agent_step` (None: the task's own split). maze_broadphase:
     a maze task's far walls skipped by MJX's broadphase (`Maze.broadphase`: the same contacts,
     the same motion to float rounding); False builds every wall pair, as JaxGCRL's model does."""
@@ -2241,7 +2240,7 @@ def split_agent_step(env: GoalEnv, substeps: int) -> GoalEnv:
     This changes the physics: fewer, longer steps integrate the same equations less accurately
     and let contacts penetrate deeper (MuJoCo advises a timestep of at most half a contact's
     time constant, 0.02 s by default), so a split other than the task's own is a speed lever whose
-    trajectories and learning must be measured before use (BENCHMARKS.md §14e). An env step's
+    trajectories and learning must be measured before use. An env step's
     physics time is nearly all substeps, so its cost scales about as `substeps / n_frames`."""
     if not isinstance(env, PipelineEnv):
         raise ValueError(f"--substeps: {env.name} is analytic (no physics substeps to split)")

@@ -101,7 +101,7 @@ class Args:
     substeps: Optional[int] = None
     """physics steps per agent step; default: the task's own (the arms: 25 of 0.002 s). Another
     number keeps the agent's dt and splits it evenly: faster at fewer, but a different physics
-    (envs.split_agent_step; BENCHMARKS.md §14e has what it changes)"""
+    (envs.split_agent_step)"""
     num_envs: int = 256
     """parallel training environments"""
     episode_length: Optional[int] = None
@@ -169,14 +169,14 @@ class Args:
     energy_matmul: bool = False
     """compute each logits matrix through one matrix product x y^T (and the rows' norms) instead of
     the (B, B, D) array of differences (speed only; dot and cos: float rounding; norm and l2 round
-    differently where two representations nearly coincide, BENCHMARKS.md §18)"""
+    differently where two representations nearly coincide)"""
     concurrent_kernels: bool = False
     """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side instead of one
     after another, its default (xla_gpu_command_buffer_scheduling_mode CONCURRENT, not LHS). The
-    same kernels, so the same numbers (speed only; BENCHMARKS.md §22). No effect on a CPU"""
+    same kernels, so the same numbers (speed only). No effect on a CPU"""
     pallas_mlp: bool = False
     """GPU: every MLP (encoders, actor, Q) as three Pallas (Triton) kernels, one forward and two
-    backward, where XLA runs about 12 kernels per MLP (BENCHMARKS.md §23). The same maths, rounded
+    backward, where XLA runs about 12 kernels per MLP. The same maths, rounded
     in another order (speed only). Needs --n-hidden 2, no --layer-norm and a power-of-two
     --hidden-dim; on a CPU the plain MLP runs, as the start-up line says"""
     metrics_every_update: bool = False
@@ -453,7 +453,7 @@ def matmul_energy(kind: str, x, y):
     each read in full. dot and cos are the same sums in another order. For norm and l2 the
     expansion cancels where x_i is close to y_j, rounding by about float epsilon times
     ||x||^2 + ||y||^2 (even below zero: clamped); the positives on the diagonal, the pairs meant
-    to be close, keep their exact distances (BENCHMARKS.md §18)."""
+    to be close, keep their exact distances."""
     xy = jnp.matmul(x, y.T, precision=jax.lax.Precision.HIGHEST)  # full float32: TF32 would lose the norms' digits
     if kind == "dot":
         return xy
@@ -2127,16 +2127,16 @@ def exit_code(summary: Dict[str, Any]) -> int:
 # XLA's CPU fusion emitters (its CPU default) made one loop fusion of 82 MB of LLVM IR from MJX's
 # kinematics in an arm's reset under --num-seeds 2: its prefill had not compiled after an hour on
 # 2 cores, and compiles in 28 s with the older emitters, under which one arm seed also trains
-# 70x faster (BENCHMARKS.md §16). Only float rounding changes; a GPU compile never reads them.
+# 70x faster. Only float rounding changes; a GPU compile never reads them.
 # Later XLAs deleted the older emitters and refuse the option by name (jax 0.11.2 does; 0.11.0
 # still takes it), so a run asks for them only where its XLA has them.
 OLDER_CPU_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
 
 
-# An update is a chain of about 170 small kernels that each take a floor of ~1.6 us on an H200
-# (BENCHMARKS.md §22); XLA's default schedule of a command buffer makes each wait for the one
-# before, even where it needs nothing of it (psi1 beside psi2, a layer's weight gradient beside
-# its input's). CONCURRENT keeps only the true dependencies in the CUDA graph.
+# An update is a chain of about 170 small kernels that each take a floor of ~1.6 us on an H200;
+# XLA's default schedule of a command buffer makes each wait for the one before, even where it
+# needs nothing of it (psi1 beside psi2, a layer's weight gradient beside its input's).
+# CONCURRENT keeps only the true dependencies in the CUDA graph.
 CONCURRENT_KERNELS = {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
 
 

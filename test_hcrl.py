@@ -37,7 +37,7 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
 XLA_DEFAULT_LEVEL = {"xla_backend_optimization_level": 3}
 # The older CPU fusion emitters for every program of the suite, as hcrl.jitted asks for its own
 # programs on a CPU (hcrl.cpu_compiler_options): so a test that compares a run with a direct call
-# compares programs built alike, and the suite's compiles take less time (BENCHMARKS.md §16).
+# compares programs built alike, and the suite's compiles take less time.
 # Only where this XLA has them: a flag it does not know in XLA_FLAGS aborts the process that
 # reads it, so a child process asks first.
 OLDER_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
@@ -52,7 +52,7 @@ def xla_knows(flag: str) -> bool:
 
 if "xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"] and xla_knows(OLDER_EMITTERS_FLAG):
     os.environ["XLA_FLAGS"] += " " + OLDER_EMITTERS_FLAG
-# the env probes at the suite's level 0 where it has the older emitters (BENCHMARKS.md §13a); the
+# the env probes at the suite's level 0 where it has the older emitters; the
 # fusion emitters' MJX code was timed at XLA's default level only
 PROBE_OPTIONS = None if OLDER_EMITTERS_FLAG in os.environ["XLA_FLAGS"] else XLA_DEFAULT_LEVEL
 
@@ -327,7 +327,7 @@ def test_pallas_mlp_lowers_to_triton_kernels_for_a_gpu():
     """The kernels pass Pallas's Triton lowering (blocks of power-of-two sizes, ops it can
     lower), checked without a GPU by exporting for CUDA: per MLP one forward kernel and two
     backward (the rows' gradients, the weights'), also with a seed axis (vmap); and one whole HCRL
-    update holds 23 of them (BENCHMARKS.md §23: 9 forward, 8 rows', 6 weights', the actor's score
+    update holds 23 of them (9 forward, 8 rows', 6 weights', the actor's score
     dropping its unread weights' kernels). Triton's own compile (shared memory, registers) happens
     only on a GPU."""
     from jax import export
@@ -942,7 +942,7 @@ def test_mjx_reset_state_steps_as_braxs_init(name):
     done, the same q, qd, x, xd and actuator forces, and after one step every leaf of the state
     bit for bit; and its program is smaller. MJX ant in the default suite; with HCRL_ALL_ENVS=1
     one task of each other family that offers MJX and every pusher and arm (70-150 s of compile
-    each for the arms). BENCHMARKS.md §19 ran it on all 31 MJX tasks."""
+    each for the arms)."""
     if name != "ant" and not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("heavy (an MJX task's reset and step): set HCRL_ALL_ENVS=1")
     env = envs.make_env(name, backend="mjx")
@@ -1285,7 +1285,7 @@ def test_prune_contacts_keeps_arm_push_easy_rollout():
 def test_cheetah_line_search_bound_keeps_jaxgcrls_trajectory():
     """cheetah's line search is cut from MuJoCo's 50 steps to 8 (CHEETAH_PHYSICS) because no state
     needs more than 3: 100 steps of full-force strokes (and contacts) under both give the same
-    numbers, bit for bit, while a bound below the need (1) changes them (BENCHMARKS.md §14f)."""
+    numbers, bit for bit, while a bound below the need (1) changes them."""
     if not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("heavy (three cheetah compiles): set HCRL_ALL_ENVS=1")
     ours = envs.make_env("cheetah")
@@ -1938,7 +1938,7 @@ def optimised(monkeypatch):
     """hcrl's programs compiled at XLA's default backend level, which a user's run gets, instead
     of the suite's 0: a learning test runs its programs for tens of thousands of steps, where
     unoptimised code costs more than the optimisation (SAC+HER's run: 167 s at level 0, 75 s at
-    3, BENCHMARKS.md §13a). Only the machine code changes: same HLO, no fast-math either way."""
+    3). Only the machine code changes: same HLO, no fast-math either way."""
     options = hcrl.cpu_compiler_options()
     monkeypatch.setattr(hcrl, "cpu_compiler_options", lambda: {**(options or {}), **XLA_DEFAULT_LEVEL})
 
