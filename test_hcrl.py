@@ -329,12 +329,16 @@ def test_pallas_mlp_lowers_to_triton_kernels_for_a_gpu():
     backward (the rows' gradients, the weights'), also with a seed axis (vmap); and one whole HCRL
     update holds 23 of them (9 forward, 8 rows', 6 weights', the actor's score
     dropping its unread weights' kernels). Triton's own compile (shared memory, registers) happens
-    only on a GPU."""
+    only on a GPU. The lowering asks the device for its compute capability (jax 0.11 refuses
+    without one), so an abstract H100 stands in for the GPU."""
     from jax import export
 
     def kernels(f, *shapes):
-        text = export.export(jax.jit(f), platforms=["cuda"], disabled_checks=[
-            export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])(*shapes).mlir_module()
+        lower = export.export(jax.jit(f), platforms=["cuda"], disabled_checks=[
+            export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])
+        h100 = jax.sharding.AbstractDevice(device_kind="NVIDIA H100 80GB HBM3", num_cores=None, platform="gpu")
+        with jax.sharding.use_abstract_mesh(jax.sharding.AbstractMesh((), (), abstract_device=h100)):
+            text = lower(*shapes).mlir_module()
         names = re.findall(r'name = "_mlp_(\w+)_kernel"', text)
         assert len(names) == text.count("stablehlo.custom_call @__gpu$xla.gpu.triton")
         return collections.Counter(names)
