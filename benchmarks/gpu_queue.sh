@@ -74,7 +74,9 @@
 #                   starts; on 12-24 the one machine that came was taken back mid-call and returned
 #                   nothing, 444 s lost, so first calls now ask for less, UB_SECONDS=430; the session
 #                   after that got one machine in nine tries, spent it on ant_big_maze's last CRL
-#                   group, and lost the chained update_bound call to a take-back): update_bound
+#                   group, and lost the chained update_bound call to a take-back some 360 s in; take-backs
+#                   so far came 360-450 s into a call, so chain update_bound as calls of UB_SECONDS=250,
+#                   each UB_SKIP-ping the names the last brought back): update_bound
 #                   FIRST, since its `concurrent` rows may speed every later HCRL group by a quarter or
 #                   more with the same numbers (BENCHMARKS §22), and its `pallas` rows measure §23's
 #                   fused MLPs: `UB_SKIP="s1 s1_matmul" UB_SECONDS=430 STAGE=update_bound` on either card
