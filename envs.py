@@ -2211,10 +2211,10 @@ def make_env(name: str, backend: str = AUTO, prune_contacts: bool = False,
     `never_touching` pairs: fewer contacts for the collision and the solver, and the same motion
     while the joints keep within their limits (which full-force actions can push them past),
     to float32 rounding (fewer constraint rows change the length of MJX's sums, so the
-    trajectory is not bit-identical); a task without such
-    pairs refuses it. substeps: `split_agent_step` (None: the task's own split). maze_broadphase:
-    a maze task's far walls skipped by MJX's broadphase (`Maze.broadphase`: the same contacts,
-    the same motion to float rounding); False builds every wall pair, as JaxGCRL's model does."""
+    trajectory is not bit-identical); a task without such pairs refuses it. substeps:
+    `split_agent_step` (None: the task's own split). maze_broadphase: a maze task's far walls
+    skipped by MJX's broadphase (`Maze.broadphase`: the same contacts, the same motion to float
+    rounding); False builds every wall pair, as JaxGCRL's model does."""
     if name not in REGISTRY:
         raise ValueError(f"--env {name!r} is unknown; valid names: {', '.join(sorted(REGISTRY))}")
     options = {}
