@@ -70,19 +70,15 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next session (after 2026-12-22 and 2026-12-24, whose 1800 s each went on failed
-#                   starts; on 12-24 the one machine that came was taken back mid-call and returned
-#                   nothing, 444 s lost, so first calls now ask for less, UB_SECONDS=430; the session
-#                   after that got one machine in nine tries, spent it on ant_big_maze's last CRL
-#                   group, and lost the chained update_bound call to a take-back some 360 s in; take-backs
-#                   so far came 360-450 s into a call, so chain update_bound as calls of UB_SECONDS=250,
-#                   each UB_SKIP-ping the names the last brought back): update_bound
-#                   FIRST, since its `concurrent` rows may speed every later HCRL group by a quarter or
-#                   more with the same numbers (BENCHMARKS §22), and its `pallas` rows measure §23's
-#                   fused MLPs: `UB_SKIP="s1 s1_matmul" UB_SECONDS=430 STAGE=update_bound` on either card
-#                   (the `concurrent` row times the default in its own process, the figure to compare
-#                   with); if `concurrent` is same_as_default and faster, make --concurrent-kernels the
-#                   GPU default before the reproduction's calls (--calls 2, then --calls 1)
+#                   Next: update_bound FIRST, since its `concurrent` rows may speed every later HCRL
+#                   group by a quarter or more with the same numbers (BENCHMARKS §22), and its `pallas`
+#                   rows measure §23's fused MLPs: `UB_SKIP="s1 s1_matmul" UB_SECONDS=250
+#                   STAGE=update_bound` on either card, chained on the warm machine, each call adding
+#                   to UB_SKIP the names the last brought back (machines were taken back 360-450 s into
+#                   a call on 2026-12-24, twice, returning nothing, so calls stay short). The
+#                   `concurrent` row times the default in its own process, the figure to compare with;
+#                   if it is same_as_default and faster, make --concurrent-kernels the GPU default
+#                   before the reproduction's calls (--calls 2, then --calls 1)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
