@@ -1477,6 +1477,28 @@ def test_reproduce_groups_fit_their_calls():
     assert "left in this call" in R.fits(whole, work, est + R.STARTUP_S - later - 1.0, False, 2)
 
 
+def test_reproduce_takes_a_group_held_on_this_machine_first(tmp_path):
+    """A group whose checkpoint WORK holds goes before every other, whatever its row's place in the
+    table; a group whose run left no checkpoint (died before its first) keeps its place, and the
+    others keep their order."""
+    R = benchmark("reproduce")
+    rows = R.TABLES["paper"]().rows
+    groups = [R.Group(r, 1, 3) for r in rows[:4]]
+
+    def run_of(g, checkpoint):
+        run = tmp_path / g.row.id / g.name / "run"
+        (run / "checkpoints").mkdir(parents=True)
+        (run / "summary.json").write_text("{}")
+        if checkpoint:
+            (run / "checkpoints" / "step_000000001.npz").write_bytes(b"")
+
+    assert R.held_first(groups, tmp_path) == groups
+    run_of(groups[2], checkpoint=False)
+    assert R.held_first(groups, tmp_path) == groups
+    run_of(groups[3], checkpoint=True)
+    assert R.held_first(groups, tmp_path) == [groups[3]] + groups[:3]
+
+
 def test_every_mutant_still_applies_and_changes_its_file():
     """benchmarks/mutants.py's mutants each find their text exactly once in today's hcrl.py or
     envs.py and change it: a mutant whose text has moved on would be reported "not applied", and

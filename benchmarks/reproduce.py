@@ -795,6 +795,15 @@ def pending_groups(row: Row, work: Path, results: Path, size: int) -> List[Group
     return held + [Group(row, a, b) for a, b in split_seeds(rest, size)]
 
 
+def held_first(pending: List[Group], work: Path) -> List[Group]:
+    """The groups whose checkpoint this machine holds go first, whatever their row: a checkpoint
+    lives only as long as the machine, while a group not begun can start on any later one (a
+    row-order queue once left a paused 5-seed group waiting behind a new group of an earlier row,
+    and the machine went back with its checkpoint)."""
+    held = [g for g in pending if (run := find_run(work / g.row.id / g.name)) is not None and has_checkpoint(run)]
+    return held + [g for g in pending if g not in held]
+
+
 def next_command(group: Group, work: Path, results: Path, left: float, chunk: Optional[float],
                  no_new: bool) -> Tuple[Optional[List[str]], str]:
     """The hcrl.py command that takes the group on, or None (with why) when there is nothing to do."""
@@ -931,7 +940,8 @@ def cmd_run(a, table: Table) -> int:
     pin = gpus is not None and slots > 1  # one GPU per process (on a CPU the slots just run side by side)
     picked = [r for r in table.rows if matches(r, table, a.rows)]
     rows = [r for r in picked if row_state(r, results) not in ("done", "failed")]
-    pending = [g for r in rows for g in pending_groups(r, work, results, group_size(r, a.group_size, a.calls))]
+    pending = held_first([g for r in rows for g in pending_groups(r, work, results, group_size(r, a.group_size, a.calls))],
+                         work)
     print(f"run: {len(rows)} of {len(picked)} rows not done, {len(pending)} seed group(s) to train, "
           f"budget {a.budget:.0f} s, {slots} slot(s){', dry run' if a.dry_run else ''}", flush=True)
     shipped = {p.name for p in out.iterdir() if p.is_file()}  # files this call already returns
