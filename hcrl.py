@@ -11,9 +11,8 @@ RL environments" (2025). Environments: JaxGCRL (Bortkiewicz et al., ICLR 2025), 
 Read top to bottom: configuration; the paper's path (networks, energies and InfoNCE, Eq. 8,
 Eq. 9, Eq. 13 and the temperature, Algorithm 1's update); the trainer around it (devices, env
 glue, replay, epochs, evaluation); the TD baselines (--algo sac, sac_her, td3, td3_her) in one
-block that a reader of HCRL can skip, and so can the next: the GPU kernels of a speed flag
-(--pallas-mlp); the run's files and signals (checkpoints, logs, progress lines, pausing, the
-memory check), which know nothing of HCRL; the run (main).
+block that a reader of HCRL can skip; the run's files and signals (checkpoints, logs, progress
+lines, pausing, the memory check), which know nothing of HCRL; the run (main).
 """
 
 from __future__ import annotations
@@ -170,15 +169,11 @@ class Args:
     """compute each logits matrix through one matrix product x y^T (and the rows' norms) instead of
     the (B, B, D) array of differences (speed only; dot and cos: float rounding; norm and l2 round
     differently where two representations nearly coincide)"""
-    concurrent_kernels: bool = False
-    """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side instead of one
-    after another, its default (xla_gpu_command_buffer_scheduling_mode CONCURRENT, not LHS). The
-    same kernels, so the same numbers (speed only). No effect on a CPU"""
-    pallas_mlp: bool = False
-    """GPU: every MLP (encoders, actor, Q) as three Pallas (Triton) kernels, one forward and two
-    backward, where XLA runs about 12 kernels per MLP. The same maths, rounded
-    in another order (speed only). Needs --n-hidden 2, no --layer-norm and a power-of-two
-    --hidden-dim; on a CPU the plain MLP runs, as the start-up line says"""
+    concurrent_kernels: bool = True
+    """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side
+    (xla_gpu_command_buffer_scheduling_mode CONCURRENT) instead of one after another (LHS, XLA's
+    default, which --no-concurrent-kernels keeps). The same kernels, so the same numbers (speed
+    only: an HCRL update 26% faster on an H100, its outputs bit for bit LHS's). No effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -233,9 +228,6 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     args = dataclasses.replace(args, backend=env.backend)
     if args.energy == "auto" and args.algo not in BASELINES:
         args = dataclasses.replace(args, energy=env.energy)
-    if args.pallas_mlp and jax.default_backend() != "gpu":  # the kernels are Triton's, a GPU's
-        print(f"--pallas-mlp: no GPU here ({jax.default_backend()}), so the plain MLP runs (the same maths)")
-        args = dataclasses.replace(args, pallas_mlp=False)
     return args
 
 
@@ -317,11 +309,6 @@ def shape_errors(args: Args) -> list:
         if args.num_devices > 0 and getattr(args, name) % args.num_devices:
             errors.append(f"{cli_flag(name)} {getattr(args, name)} must be divisible by "
                           f"--num-devices {args.num_devices}")
-    if args.pallas_mlp and (args.n_hidden != 2 or args.layer_norm or args.hidden_dim < 16
-                            or args.hidden_dim & (args.hidden_dim - 1)):
-        errors.append(f"--pallas-mlp fuses MLPs of two hidden layers of a power-of-two width >= 16 without "
-                      f"LayerNorm: got --n-hidden {args.n_hidden}, --hidden-dim {args.hidden_dim}, "
-                      f"--layer-norm {args.layer_norm}")
     if args.global_negatives and (args.num_devices == 1 or args.algo in BASELINES):
         errors.append("--global-negatives gathers contrastive negatives across devices: it needs "
                       "--num-devices > 1 and --algo hcrl or crl")
@@ -356,12 +343,9 @@ class MLP(nn.Module):
     hidden_dim: int = 256
     n_hidden: int = 2
     layer_norm: bool = False
-    kernels: Literal["xla", "pallas", "interpret"] = "xla"  # --pallas-mlp (SPEED ONLY, after the baselines)
 
     @nn.compact
     def __call__(self, x):
-        if self.kernels != "xla" and not self.is_initializing():  # the same parameters, read whole
-            return pallas_mlp(self.variables["params"], x, interpret=self.kernels == "interpret")
         for _ in range(self.n_hidden):
             x = nn.Dense(self.hidden_dim, kernel_init=INIT)(x)
             if self.layer_norm:
@@ -379,11 +363,10 @@ class Actor(nn.Module):
     action_dim: int
     hidden_dim: int = 256
     n_hidden: int = 2
-    kernels: Literal["xla", "pallas", "interpret"] = "xla"  # its MLP's (--pallas-mlp)
 
     @nn.compact
     def __call__(self, obs):
-        h = MLP(2 * self.action_dim, self.hidden_dim, self.n_hidden, kernels=self.kernels)(obs)
+        h = MLP(2 * self.action_dim, self.hidden_dim, self.n_hidden)(obs)
         mean, raw = jnp.split(h, 2, axis=-1)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1)
         return mean, log_std
@@ -409,11 +392,10 @@ class Nets(NamedTuple):
 
 
 def make_nets(args: Args, action_dim: int) -> Nets:
-    kernels = "pallas" if args.pallas_mlp else "xla"
-    enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm, kernels=kernels)
+    enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm)
     first = args.intermediate_dim if args.algo == "hcrl" else args.repr_dim  # CRL's psi maps to the goal space
     return Nets(MLP(first, **enc), MLP(args.intermediate_dim, **enc), MLP(args.repr_dim, **enc),
-                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden, kernels),
+                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden),
                 MLP(1, **enc) if args.algo in BASELINES else None)
 
 
@@ -1385,160 +1367,6 @@ ALGORITHMS = {"hcrl": contrastive, "crl": contrastive, "sac": sac, "sac_her": sa
 
 
 # =========================================================================================
-# SPEED ONLY (--pallas-mlp): MLP.__call__ with two hidden layers as one GPU kernel forward and
-# two backward (the rows' gradients, the weights'), where XLA runs about 3 and 9 small kernels
-# that each wait out a launch floor of about 1.6 us. The same maths, rounded in another order.
-# Pallas is imported where a kernel is built, so a jax without it runs every other path. A
-# reader of HCRL can skip this section.
-# =========================================================================================
-PALLAS_ROWS = 32  # rows of x per program (the grid runs over blocks of rows)
-PALLAS_SLICE = 64  # width of the column slices each product is cut into: its operands stay small
-
-
-def swish_grad(z):
-    """d swish(z) / dz, swish(z) = z sigmoid(z)."""
-    s = jax.nn.sigmoid(z)
-    return s * (1 + z * (1 - s))
-
-
-def _slice_width(width: int) -> int:
-    return min(PALLAS_SLICE, width)
-
-
-def _slices(width: int):
-    step = _slice_width(width)
-    return [slice(k, k + step) for k in range(0, width, step)]
-
-
-def _t(a, b):
-    """a b^T without materialising b^T."""
-    return jax.lax.dot_general(a, b, (((1,), (1,)), ((), ())))
-
-
-def _mlp_forward_kernel(x, w1, b1, w2, b2, w3, b3, out, z1_out, z2_out):
-    """One block of rows: z1 = x w1 + b1, z2 = swish(z1) w2 + b2, out = swish(z2) w3 + b3. Layer 2
-    is made a column slice at a time, each slice taken at once by layer 3 (its rows of w3), so no
-    hidden x hidden product is held whole; z1 and z2 are kept for the backward pass."""
-    z1 = sum(jnp.dot(x[:, k], w1[k, :]) for k in _slices(x.shape[1])) + b1[...]
-    z1_out[...] = z1
-    h1, y = jax.nn.swish(z1), b3[...]
-    for c in _slices(w2.shape[1]):
-        z2 = jnp.dot(h1, w2[:, c]) + b2[c]
-        z2_out[:, c] = z2
-        y = y + jnp.dot(jax.nn.swish(z2), w3[c, :])
-    out[...] = y
-
-
-def _mlp_backward_kernel(dy, z1, z2, w1, w2, w3, dx_out, dz1_out, dz2_out):
-    """The same block of rows backward, every gradient that stays within the block's rows:
-    dz2 = (dy w3^T) swish'(z2), dz1 = (dz2 w2^T) swish'(z1), dx = dz1 w1^T."""
-    dy, dh1 = dy[...], 0.0
-    for c in _slices(w2.shape[1]):
-        dz2 = _t(dy, w3[c, :]) * swish_grad(z2[:, c])
-        dz2_out[:, c] = dz2
-        dh1 = dh1 + _t(dz2, w2[:, c])
-    dz1 = dh1 * swish_grad(z1[...])
-    dz1_out[...] = dz1
-    for k in _slices(w1.shape[0]):
-        dx_out[:, k] = _t(dz1, w1[k, :])
-
-
-def _mlp_weight_grads_kernel(x, z1, z2, dz1, dz2, dy, dw1, db1, dw2, db2, dw3, db3):
-    """The weights' gradients, which sum over every row: each program makes one column slice of
-    one layer's dW = a^T dz and db = the column sums of dz (a = x, swish(z1), swish(z2) for the
-    layers' inputs), reading all rows a block at a time. Program j takes the j-th slice of the
-    layers' slices in order (layer 1's first)."""
-    from jax.experimental import pallas as pl_
-    j, first = pl_.program_id(0), 0
-    for a, act, dz, dw, db in ((x, None, dz1, dw1, db1), (z1, jax.nn.swish, dz2, dw2, db2),
-                               (z2, jax.nn.swish, dy, dw3, db3)):
-        width = _slice_width(dz.shape[1])
-        count = dz.shape[1] // width
-
-        @pl_.when((j >= first) & (j < first + count))  # traced here and now: no late binding
-        def _():
-            cols = pl_.ds((j - first) * width, width)
-
-            def add_rows(r, sums):
-                rows = pl_.ds(r * PALLAS_ROWS, PALLAS_ROWS)
-                a_r, dz_r = a[rows, :], dz[rows, cols]
-                a_r = act(a_r) if act else a_r
-                return sums[0] + jax.lax.dot_general(a_r, dz_r, (((0,), (0,)), ((), ()))), sums[1] + dz_r.sum(0)
-
-            zeros = (jnp.zeros((a.shape[1], width), jnp.float32), jnp.zeros((width,), jnp.float32))
-            dw_c, db_c = jax.lax.fori_loop(0, a.shape[0] // PALLAS_ROWS, add_rows, zeros)
-            dw[:, cols], db[cols] = dw_c, db_c
-        first += count
-
-
-def _pallas_call(kernel, ins, row_blocks: int, outs, interpret: bool, grid=None):
-    """kernel over blocks of PALLAS_ROWS rows: the first row_blocks inputs and every output
-    ((rows, width) for an int width) are cut into those blocks, the other inputs are read whole by
-    every program. grid given: every input and output is whole (shapes in outs), the kernel slices."""
-    from jax.experimental import pallas as pl_
-    from jax.experimental.pallas import triton as pltriton
-    n = ins[0].shape[0]
-    rows = lambda w: pl_.BlockSpec((PALLAS_ROWS, w), lambda i: (i, 0))
-    whole = lambda shape: pl_.BlockSpec(shape, lambda i: (0,) * len(shape))
-    if grid is None:
-        in_specs = [rows(a.shape[1]) if j < row_blocks else whole(a.shape) for j, a in enumerate(ins)]
-        out_specs, shapes, grid = [rows(w) for w in outs], [(n, w) for w in outs], n // PALLAS_ROWS
-    else:
-        in_specs, out_specs, shapes = [whole(a.shape) for a in ins], [whole(s) for s in outs], outs
-    return pl_.pallas_call(
-        kernel, grid=(grid,), in_specs=in_specs, out_specs=out_specs,
-        out_shape=[jax.ShapeDtypeStruct(s, ins[0].dtype) for s in shapes], interpret=interpret,
-        compiler_params=pltriton.CompilerParams(num_warps=4, num_stages=1))(*ins)
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(7,))
-def _mlp_kernels(x, w1, b1, w2, b2, w3, b3, interpret):
-    return _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret)[0]
-
-
-def _mlp_forward(x, w1, b1, w2, b2, w3, b3, interpret):
-    y, z1, z2 = _pallas_call(_mlp_forward_kernel, (x, w1, b1, w2, b2, w3, b3), 1,
-                             (w3.shape[1], w2.shape[0], w2.shape[1]), interpret)
-    return y, (x, z1, z2, w1, w2, w3)
-
-
-def _mlp_backward(interpret, saved, dy):
-    x, z1, z2, w1, w2, w3 = saved
-    dx, dz1, dz2 = _pallas_call(_mlp_backward_kernel, (dy, z1, z2, w1, w2, w3), 3,
-                                (w1.shape[0], w2.shape[0], w2.shape[1]), interpret)
-    shapes = [w1.shape, w1.shape[1:], w2.shape, w2.shape[1:], w3.shape, w3.shape[1:]]
-    slices = sum(w.shape[1] // _slice_width(w.shape[1]) for w in (w1, w2, w3))  # the kernel's programs
-    dw1, db1, dw2, db2, dw3, db3 = _pallas_call(_mlp_weight_grads_kernel, (x, z1, z2, dz1, dz2, dy), 0,
-                                                shapes, interpret, grid=slices)
-    return dx, dw1, db1, dw2, db2, dw3, db3
-
-
-_mlp_kernels.defvjp(_mlp_forward, _mlp_backward)
-
-
-def pallas_mlp(params, x, interpret: bool = False):
-    """MLP.__call__ with n_hidden 2 and no LayerNorm, through the three kernels. Triton wants every
-    block's size a power of two: rows (to a power of two >= PALLAS_ROWS), inputs and outputs are
-    padded with zeros, which change nothing (a zero input column meets a zero row of w1; padded
-    rows and outputs are cut off, and their zero cotangents add nothing to any gradient).
-    interpret: Pallas's interpreter (a CPU)."""
-    (w1, b1), (w2, b2), (w3, b3) = [(params[f"Dense_{i}"]["kernel"], params[f"Dense_{i}"]["bias"])
-                                    for i in range(3)]
-    lead, d_in, d_out = x.shape[:-1], x.shape[-1], w3.shape[1]
-    x = x.reshape(-1, d_in)
-    n = x.shape[0]
-    pad_rows, pad_in, pad_out = pow2(n, PALLAS_ROWS) - n, pow2(d_in) - d_in, pow2(d_out) - d_out
-    y = _mlp_kernels(jnp.pad(x, ((0, pad_rows), (0, pad_in))), jnp.pad(w1, ((0, pad_in), (0, 0))), b1,
-                     w2, b2, jnp.pad(w3, ((0, 0), (0, pad_out))), jnp.pad(b3, (0, pad_out)), interpret)
-    return y[:n, :d_out].reshape(*lead, d_out)
-
-
-def pow2(n: int, least: int = 16) -> int:
-    """The least power of two >= n and >= least (16: Triton's smallest product)."""
-    return max(least, 1 << (n - 1).bit_length())
-
-
-# =========================================================================================
 # THE RUN'S FILES AND SIGNALS: step accounting (run_plan); saved models; checkpoints (one .npz
 # with a JSON manifest) and what a resume checks; the memory check before anything is
 # allocated; versions; logging (CSV, TensorBoard, wandb) and in-epoch progress lines; stopping
@@ -1674,7 +1502,7 @@ def resumed_flags(args, ck: Checkpoint) :
     other flag that differs from the run's is an error naming it (parse_args fills the flags
     left out with the run's own)."""
     for name, value in ck.manifest["flags"].items():
-        if name not in RESUME_FLAGS and getattr(args, name, None) != value:
+        if name not in RESUME_FLAGS and name not in REMOVED_FLAGS and getattr(args, name, None) != value:
             raise ValueError(f"{cli_flag(name)} {getattr(args, name, None)} conflicts with the run's "
                              f"{cli_flag(name)} {value} ({ck.path}): a resumed run keeps its flags; only "
                              f"{', '.join(cli_flag(n) for n in RESUME_FLAGS[2:])} may change")
@@ -2136,7 +1964,8 @@ OLDER_CPU_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
 # An update is a chain of about 170 small kernels that each take a floor of ~1.6 us on an H200;
 # XLA's default schedule of a command buffer makes each wait for the one before, even where it
 # needs nothing of it (psi1 beside psi2, a layer's weight gradient beside its input's).
-# CONCURRENT keeps only the true dependencies in the CUDA graph.
+# CONCURRENT keeps only the true dependencies in the CUDA graph: on an H100 an HCRL update took
+# 202 us instead of 274, with the same outputs to the bit.
 CONCURRENT_KERNELS = {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
 
 
@@ -2408,6 +2237,21 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
     return summary
 
 
+# Flags that a later hcrl.py removed, each with the value under which a run saved with it means
+# what it meant then: such a run still resumes; with another value it cannot.
+REMOVED_FLAGS = {"pallas_mlp": False}  # 2026-12-24: 3.2x slower on an H100 (BENCHMARKS.md §23)
+
+
+def args_of_run(flags: Dict[str, Any]) -> Args:
+    """Args from a run's saved flags (a checkpoint's manifest, summary.json's config)."""
+    known = {f.name for f in dataclasses.fields(Args)}
+    gone = {k: v for k, v in flags.items() if k not in known}
+    bad = [f"{cli_flag(k)} {v}" for k, v in gone.items() if k not in REMOVED_FLAGS or REMOVED_FLAGS[k] != v]
+    if bad:
+        raise ValueError(f"the run was saved with flags this hcrl.py does not have: {', '.join(bad)}")
+    return Args(**{k: v for k, v in flags.items() if k in known})
+
+
 def parse_args(argv=None) -> Args:
     """The command line. With --resume, the flags left out take the run's values (a second
     parse over the run's flags), so main tells a flag given differently from one left out;
@@ -2415,7 +2259,8 @@ def parse_args(argv=None) -> Args:
     args = tyro.cli(Args, args=argv)
     if args.resume:
         run = read_checkpoint(newest_checkpoint(args.resume), arrays=False).manifest["flags"]
-        args = tyro.cli(Args, args=argv, default=Args(**{**run, "resume": args.resume, "stop_after_seconds": None}))
+        args = tyro.cli(Args, args=argv, default=dataclasses.replace(args_of_run(run), resume=args.resume,
+                                                                     stop_after_seconds=None))
     return args
 
 

@@ -4,7 +4,6 @@ Identities are checked against naive Python references on random inputs (hypothe
 gradients that must vanish are checked to be exactly zero, those that must flow to be non-zero.
 """
 
-import collections
 import copy
 import csv
 import dataclasses
@@ -264,123 +263,6 @@ def test_energy_matmul_reaches_every_contrastive_stage(monkeypatch):
             for stage in hcrl.critic_stages(c):
                 stage.loss(ts.params["critic"], train.nets, c, b)
             assert len(calls) == expected, (argv, flag)
-
-
-# ---------------------------------------------------------------------------------------
-# --pallas-mlp: the fused MLP kernels (Pallas's interpreter on the CPU) against the plain MLP
-# ---------------------------------------------------------------------------------------
-def interpreted(nets):
-    """The same networks through --pallas-mlp's kernels, run by Pallas's interpreter."""
-    return hcrl.Nets(*[m if m is None else m.clone(kernels="interpret") for m in nets])
-
-
-def max_rel_diff(a, b):
-    return max(jax.tree.leaves(jax.tree.map(
-        lambda u, v: float(np.abs(np.asarray(u) - np.asarray(v)).max() / (np.abs(np.asarray(u)).max() + 1e-12)), a, b)))
-
-
-@settings(max_examples=6, deadline=None)
-@given(rows=st.sampled_from([1, 31, 64]), d_in=st.sampled_from([2, 17, 70]), d_out=st.sampled_from([1, 16, 40]),
-       hidden=st.sampled_from([16, 128]), lead=st.sampled_from([(), (3,)]))
-def test_pallas_mlp_is_the_mlp_and_its_gradient(rows, d_in, d_out, hidden, lead):
-    """The kernels compute MLP.__call__ and its gradient in every parameter and the input, for
-    widths that need padding to a power of two, rows that fill no block or several, hidden
-    widths of one slice and of two (128 = 2 x PALLAS_SLICE), and leading axes (vmap over seeds
-    for lead (3,), as the trainer runs them). Tolerance: float32 rounding in another order."""
-    x = np.random.default_rng(rows + d_in).normal(size=(*lead, rows, d_in)).astype(np.float32)
-    plain, fused = hcrl.MLP(d_out, hidden), hcrl.MLP(d_out, hidden, kernels="interpret")
-    keys = jax.random.split(jax.random.PRNGKey(d_out), max(1, math.prod(lead))).reshape(*lead, 2)
-    init = lambda k, x: plain.init(k, x)
-    params = perturbed(jax.vmap(init)(keys, x) if lead else init(keys, x), d_in)  # biases away from 0
-    w = np.random.default_rng(0).normal(size=(*lead, rows, d_out)).astype(np.float32)
-
-    def outputs_and_grads(m):
-        f = lambda p, x, w: jnp.sum(w * m.apply(p, x))  # any cotangent w: the backward is linear in it
-        y, g = (lambda p, x: m.apply(p, x)), jax.grad(f, argnums=(0, 1))
-        if lead:
-            y, g = jax.vmap(y), jax.vmap(g)
-        return y(params, x), g(params, x, w)
-
-    (y0, g0), (y1, g1) = outputs_and_grads(plain), outputs_and_grads(fused)
-    assert y1.shape == y0.shape == (*lead, rows, d_out)
-    assert max_rel_diff(y0, y1) < 1e-5 and max_rel_diff(g0, g1) < 1e-5
-    assert jax.tree.structure(g0) == jax.tree.structure(g1)
-
-
-def test_pallas_mlp_flag_checks_its_networks_and_runs_the_plain_mlp_on_a_cpu(capsys):
-    """--pallas-mlp refuses what its kernels do not compute (naming the flags), reaches every MLP
-    make_nets builds (encoders, actor, Q), and on a CPU resolves to the plain MLP, saying so."""
-    env = envs.make_env("point_mass")
-    for argv, what in ((["--n-hidden", "3"], "--n-hidden 3"), (["--layer-norm"], "--layer-norm True"),
-                       (["--hidden-dim", "48"], "--hidden-dim 48")):
-        with pytest.raises(ValueError, match="--pallas-mlp fuses .*" + what):
-            hcrl.validate(parse([*TINY, "--pallas-mlp", *argv]), env)
-    for base, algo, count in ((TINY, "hcrl", 5), (TINY_TD, "sac", 6)):
-        args = hcrl.validate(parse([*base, "--algo", algo, "--pallas-mlp"]), env)
-        assert not args.pallas_mlp and "--pallas-mlp: no GPU here (cpu)" in capsys.readouterr().out
-        for flag in (False, True):
-            nets = [m for m in hcrl.make_nets(dataclasses.replace(args, pallas_mlp=flag), 2) if m is not None]
-            assert [m.kernels for m in nets] == ["pallas" if flag else "xla"] * count, algo
-
-
-def test_pallas_mlp_lowers_to_triton_kernels_for_a_gpu():
-    """The kernels pass Pallas's Triton lowering (blocks of power-of-two sizes, ops it can
-    lower), checked without a GPU by exporting for CUDA: per MLP one forward kernel and two
-    backward (the rows' gradients, the weights'), also with a seed axis (vmap); and one whole HCRL
-    update holds 23 of them (9 forward, 8 rows', 6 weights', the actor's score
-    dropping its unread weights' kernels). Triton's own compile (shared memory, registers) happens
-    only on a GPU. The lowering asks the device for its compute capability (jax 0.11 refuses
-    without one), so an abstract H100 stands in for the GPU."""
-    from jax import export
-
-    def kernels(f, *shapes):
-        lower = export.export(jax.jit(f), platforms=["cuda"], disabled_checks=[
-            export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])
-        h100 = jax.sharding.AbstractDevice(device_kind="NVIDIA H100 80GB HBM3", num_cores=None, platform="gpu")
-        with jax.sharding.use_abstract_mesh(jax.sharding.AbstractMesh((), (), abstract_device=h100)):
-            text = lower(*shapes).mlir_module()
-        names = re.findall(r'name = "_mlp_(\w+)_kernel"', text)
-        assert len(names) == text.count("stablehlo.custom_call @__gpu$xla.gpu.triton")
-        return collections.Counter(names)
-
-    m = hcrl.MLP(128, 256, kernels="pallas")
-    for lead in ((), (5,)):
-        x = jax.ShapeDtypeStruct((*lead, 256, 37), jnp.float32)
-        init = lambda k, x: hcrl.MLP(128, 256).init(k, x)
-        p = jax.eval_shape(jax.vmap(init) if lead else init, jax.ShapeDtypeStruct((*lead, 2), jnp.uint32), x)
-        grad = jax.grad(lambda p, x: jnp.sum(m.apply(p, x) ** 2), argnums=(0, 1))
-        assert kernels(jax.vmap(grad) if lead else grad, p, x) == {"forward": 1, "backward": 1, "weight_grads": 1}
-    args, _, ts, b = nets_and_batch()
-    train = hcrl.make_train(dataclasses.replace(args, pallas_mlp=True), envs.make_env("point_mass"))
-    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
-    assert kernels(train.update, (ts.params, ts.opt), (b, key)) == {"forward": 9, "backward": 8, "weight_grads": 6}
-
-
-def test_pallas_mlp_trains_as_the_mlp_does(monkeypatch):
-    """One whole update of HCRL (and of its --goal-sampling fixed variant), CRL and SAC through
-    the kernels moves every network as the plain MLPs do, and the kernels run for every network
-    an update reads, each told apart by its (input, output) widths: psi1 (6, 8), psi2 (4, 8),
-    phi1 (8, 4), phi2 (2, 4), the actor (6, 4); CRL's psi and phi (6, 4), (2, 4); SAC's Q (8, 1)."""
-    seen = set()
-    spy = lambda params, x, interpret, f=hcrl.pallas_mlp: seen.add(
-        (x.shape[-1], params["Dense_2"]["kernel"].shape[-1])) or f(params, x, interpret)
-    monkeypatch.setattr(hcrl, "pallas_mlp", spy)
-    hcrl_nets = {(6, 8), (4, 8), (8, 4), (2, 4), (6, 4)}
-    for argv, networks in (((), hcrl_nets), (("--goal-sampling", "fixed"), hcrl_nets),
-                           (("--algo", "crl"), {(6, 4), (2, 4)}), (("--algo", "sac"), {(8, 1), (6, 4)})):
-        if "sac" in argv:
-            env, args, train, ts = td_setup("sac")
-            b = hcrl.sample_td_batch(train.prefill(ts, 3).buffer, jax.random.PRNGKey(2), 12, 0.9, 4,
-                                     env.achieved_goal, env.success, 0.0)
-        else:
-            args, train, ts, b = nets_and_batch(argv)
-        with monkeypatch.context() as m:
-            m.setattr(hcrl, "make_nets", lambda args, n, real=hcrl.make_nets: interpreted(real(args, n)))
-            fused = hcrl.make_train(args, envs.make_env("point_mass"))
-        seen.clear()
-        out = [jax.jit(t.update)((ts.params, ts.opt), (b, jax.random.PRNGKey(3))) for t in (train, fused)]
-        assert seen == networks, argv
-        assert max_rel_diff(out[0], out[1]) < 1e-4, argv
 
 
 # ---------------------------------------------------------------------------------------
@@ -1706,10 +1588,10 @@ def test_the_runs_clock_starts_where_main_began(tmp_path_factory, before):
 def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend, concurrent):
     """init, prefill, the epoch and evaluate each get cpu_compiler_options() (the older fusion
     emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
-    is the CPU, and no options elsewhere; --concurrent-kernels gives each of them, off a CPU, the
-    concurrent schedule of the command buffers (and XLA takes the option by that name). Traced
-    only: jax.jit is replaced by a recorder."""
-    args, train, _, _ = nets_and_batch(("--num-seeds", "2") + (("--concurrent-kernels",) if concurrent else ()))
+    is the CPU; off a CPU each of them gets the concurrent schedule of the command buffers, the
+    default (and XLA takes the option by that name), and none under --no-concurrent-kernels.
+    Traced only: jax.jit is replaced by a recorder."""
+    args, train, _, _ = nets_and_batch(("--num-seeds", "2") + (() if concurrent else ("--no-concurrent-kernels",)))
     want = hcrl.cpu_compiler_options() if backend == "cpu" else (hcrl.CONCURRENT_KERNELS if concurrent else None)
     jax.jit(lambda x: x + 1, compiler_options=hcrl.CONCURRENT_KERNELS).lower(1.0).compile()  # a known option
     seen = []
@@ -2187,6 +2069,30 @@ def test_resume_keeps_the_runs_flags_and_names_a_conflicting_one(straight):
         with pytest.raises(ValueError, match=why):
             hcrl.main(hcrl.parse_args(["--resume", run_dir, *argv]))
     assert folder_bytes(run_dir) == before
+
+
+def test_a_run_saved_with_a_removed_flag_resumes_only_at_its_harmless_value(straight, tmp_path):
+    """A checkpoint written before a flag was removed (hcrl.REMOVED_FLAGS) resumes where it holds
+    the value that means what the run means now (the plan then refuses this complete run, so the
+    flags passed), and is refused, naming the flag, where it holds another value; a flag that was
+    never known is refused too. summary.json's config is read the same way."""
+    run_dir = shutil.copytree(straight("hcrl")[0]["run_dir"], tmp_path / "run")
+    path = hcrl.newest_checkpoint(str(run_dir))
+    ck = hcrl.read_checkpoint(path)
+
+    def saved_with(**extra):
+        manifest = dict(ck.manifest, flags={**ck.manifest["flags"], **extra})
+        hcrl.write_checkpoint(path, ck.leaves, json.dumps(manifest))
+        return ["--resume", str(run_dir)]
+
+    assert hcrl.REMOVED_FLAGS == {"pallas_mlp": False}
+    with pytest.raises(ValueError, match="pass a larger --total-env-steps to extend it"):
+        hcrl.main(hcrl.parse_args(saved_with(pallas_mlp=False)))
+    for extra, named in [({"pallas_mlp": True}, "--pallas-mlp True"), ({"fused_encoders": 1}, "--fused-encoders 1")]:
+        with pytest.raises(ValueError, match=f"does not have: {named}$"):
+            hcrl.parse_args(saved_with(**{"pallas_mlp": False, **extra}))
+    config = json.load(open(run_dir / "summary.json"))["config"]
+    assert hcrl.args_of_run({**config, "pallas_mlp": False}) == hcrl.args_of_run(config) == hcrl.Args(**config)
 
 
 @pytest.mark.parametrize("argv,need", [(["--max-replay-size", "10000000000"], "the replay buffer needs 1.4 TB"),

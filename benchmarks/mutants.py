@@ -172,25 +172,8 @@ HCRL_MUTANTS = {
                       'os.path.join(run_dir, "summary.json"), time.time()'),
     "concurrent_not_wired": ("--concurrent-kernels never reaches the compiler",
                              "CONCURRENT_KERNELS if args.concurrent_kernels else None)", "None)"),
-    # --pallas-mlp's kernels (BENCHMARKS §23): their maths against the plain MLP's, and their wiring
-    "pallas_swish_grad": ("--pallas-mlp: swish' as s (1 + z s)", "return s * (1 + z * (1 - s))", "return s * (1 + z * s)"),
-    "pallas_no_b2": ("--pallas-mlp: layer 2's bias dropped", "z2 = jnp.dot(h1, w2[:, c]) + b2[c]", "z2 = jnp.dot(h1, w2[:, c])"),
-    "pallas_dw2_from_z1": ("--pallas-mlp: dW2 from z1, not swish(z1)", "(z1, jax.nn.swish, dz2, dw2, db2)",
-                           "(z1, None, dz2, dw2, db2)"),
-    "pallas_weights_first_rows": ("--pallas-mlp: the weights' gradients from the first 32 rows only",
-                                  "jax.lax.fori_loop(0, a.shape[0] // PALLAS_ROWS,", "jax.lax.fori_loop(0, 1,"),
-    "pallas_first_slice_only": ("--pallas-mlp: only the first column slice", "for k in range(0, width, step)]",
-                                "for k in range(0, step, step)]"),
-    "pallas_db_mean": ("--pallas-mlp: each bias's gradient a mean over a block's rows, not a sum",
-                       "sums[1] + dz_r.sum(0)", "sums[1] + dz_r.mean(0)"),
-    "pallas_dx_off": ("--pallas-mlp: dx 0.1% off", "dx_out[:, k] = _t(dz1, w1[k, :])",
-                      "dx_out[:, k] = _t(dz1 * 1.001, w1[k, :])"),
-    "pallas_actor_not_wired": ("--pallas-mlp never reaches the actor's MLP",
-                               "self.n_hidden, kernels=self.kernels)(obs)", "self.n_hidden)(obs)"),
-    "pallas_not_wired": ("--pallas-mlp never reaches make_nets", 'kernels = "pallas" if args.pallas_mlp else "xla"',
-                         'kernels = "xla"'),
-    "pallas_no_cpu_fallback": ("--pallas-mlp kept on a CPU", "args = dataclasses.replace(args, pallas_mlp=False)\n",
-                               "pass\n"),
+    "concurrent_default_off": ("the command buffers' concurrent schedule off by default",
+                               "concurrent_kernels: bool = True", "concurrent_kernels: bool = False"),
 }
 
 # name: (what breaks, old text in envs.py, new text): goal maps, success rules, and the
