@@ -26,13 +26,14 @@
 #                   seed); hcrl with --energy-matmul; hcrl and crl with the command buffers' kernels
 #                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
 #                   such row also times the default in its process and compares the outputs bit for
-#                   bit: BENCHMARKS §22); hcrl with --pallas-mlp, without and with that (§23); hcrl at 5 seeds, without and with that; hcrl with loops in the graphs
+#                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; hcrl with loops in the graphs
 #                   too; hcrl at 5 seeds with --energy-matmul; hcrl on
 #                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
-#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,pallas,pallas_concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,
+#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
-#                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, BENCHMARKS §22; the
+#                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, concurrent on an H100,
+#                   BENCHMARKS §22; the
 #                   `concurrent` row times the default HCRL update in its own process, so on either
 #                   card UB_SKIP="s1 s1_matmul" still leaves a same-machine baseline; each name takes
 #                   100-170 s, more at 5 seeds)
@@ -70,21 +71,18 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next: update_bound FIRST, since its `concurrent` rows may speed every later HCRL
-#                   group by a quarter or more with the same numbers (BENCHMARKS §22), and its `pallas`
-#                   rows measure §23's fused MLPs: `UB_SKIP="s1 s1_matmul" UB_SECONDS=250
-#                   STAGE=update_bound` on either card, chained on the warm machine, each call adding
-#                   to UB_SKIP the names the last brought back (machines were taken back 360-450 s into
-#                   a call on 2026-12-24, twice, returning nothing, so calls stay short). The
-#                   `concurrent` row times the default in its own process, the figure to compare with;
-#                   if it is same_as_default and faster, make --concurrent-kernels the GPU default
-#                   before the reproduction's calls (--calls 2, then --calls 1)
+#                   Next (--concurrent-kernels is the default since 2026-12-24, so every HCRL group
+#                   from then on runs about a quarter faster than the estimates): the reproduction
+#                   first (BUDGET=545, --calls 2 then --calls 1), then STAGE=side_by_side for #21's
+#                   targets (carry .whl and .anchor), then update_bound's rest (`UB_SKIP="s1
+#                   s1_matmul concurrent" UB_SECONDS=250`, chained; machines were taken back 360-450 s
+#                   into a call on 2026-12-24, twice, so those calls stay short)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
 #                   .trees/NAME with its COMMIT file, carried), one run per item of SBS (default
-#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:cc][:sN] (N seeds;
-#                   noat: XLA's GEMM autotuning off, for compile time; cc: --concurrent-kernels);
+#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:sN] (N seeds;
+#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
@@ -155,10 +153,6 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp s1_matmul --algos hcrl --set energy_matmul=True
   cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
   tp concurrent --algos hcrl $cc
-  # --pallas-mlp (BENCHMARKS §23): every MLP as a fused forward and backward kernel, right after
-  # `concurrent`, whose in-process default is the same machine's figure to compare with
-  tp pallas --algos hcrl --set pallas_mlp=True
-  tp pallas_concurrent --algos hcrl --set pallas_mlp=True $cc
   tp concurrent_crl --algos crl $cc
   tp s5 --algos hcrl --num-seeds 5
   tp s5_concurrent --algos hcrl --num-seeds 5 $cc
@@ -197,7 +191,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
     else
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
-        s*) flags+=(--num-seeds "${m#s}") ;; cc) flags+=(--concurrent-kernels) ;;
+        s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;;
         bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="--xla_gpu_autotune_level=0" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done
       HCRL=$ut/hcrl.py OUT=$OUT/sbs run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS

@@ -1513,7 +1513,7 @@ def cmd_tsne(a, table: Table) -> int:
     hcrl = import_hcrl()
     import envs
 
-    args = hcrl.Args(**summary["config"])
+    args = hcrl.args_of_run(summary["config"])
     env = envs.make_env(args.env, backend=args.backend)
     nets = hcrl.make_nets(args, env.action_size)
     full = jax.eval_shape(hcrl.make_train(args, env).init, jax.random.PRNGKey(0)).params
