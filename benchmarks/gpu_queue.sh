@@ -72,9 +72,11 @@
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
 #                   Next (--concurrent-kernels is the default since 2026-12-24, so every HCRL group
-#                   from then on runs about a quarter faster than the estimates): the reproduction
+#                   from then on runs faster than its estimate; the update alone: -26%): the reproduction
 #                   first (BUDGET=545, --calls 2 then --calls 1), then STAGE=side_by_side for #21's
-#                   targets (carry .whl and .anchor), then update_bound's rest (`UB_SKIP="s1
+#                   targets (carry .whl and .anchor; LIMIT=150, two calls: SBS="anchor:spring
+#                   hcrl:spring crl:spring hcrl:spring:lhs", then SBS="anchor:mjx hcrl:mjx crl:mjx
+#                   hcrl:spring:s5"), then update_bound's rest (`UB_SKIP="s1
 #                   s1_matmul concurrent" UB_SECONDS=250`, chained; machines were taken back 360-450 s
 #                   into a call on 2026-12-24, twice, so those calls stay short)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
