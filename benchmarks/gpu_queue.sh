@@ -76,7 +76,9 @@
 #                   first (BUDGET=545, --calls 2 then --calls 1), then STAGE=side_by_side for #21's
 #                   targets (carry .whl and .anchor; LIMIT=150, two calls: SBS="anchor:spring
 #                   hcrl:spring crl:spring hcrl:spring:lhs", then SBS="anchor:mjx hcrl:mjx crl:mjx
-#                   hcrl:spring:s5"), then update_bound's rest (`UB_SKIP="s1
+#                   hcrl:spring:s5"; hcrl:spring and hcrl:spring:lhs share a seed, so their
+#                   progress.csv columns other than time should agree to the bit: the whole run,
+#                   collect included, under both schedules), then update_bound's rest (`UB_SKIP="s1
 #                   s1_matmul concurrent" UB_SECONDS=250`, chained; machines were taken back 360-450 s
 #                   into a call on 2026-12-24, twice, so those calls stay short)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
