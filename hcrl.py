@@ -2239,14 +2239,13 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
 
 # Flags that a later hcrl.py removed, each with the value under which a run saved with it means
 # what it meant then: such a run still resumes; with another value it cannot.
-REMOVED_FLAGS = {"pallas_mlp": False}  # 2026-12-24: 3.2x slower on an H100 (BENCHMARKS.md §23)
+REMOVED_FLAGS = {"pallas_mlp": False}  # 2026-12-24: its fused MLPs were 3.2x slower on an H100
 
 
 def args_of_run(flags: Dict[str, Any]) -> Args:
     """Args from a run's saved flags (a checkpoint's manifest, summary.json's config)."""
     known = {f.name for f in dataclasses.fields(Args)}
-    gone = {k: v for k, v in flags.items() if k not in known}
-    bad = [f"{cli_flag(k)} {v}" for k, v in gone.items() if k not in REMOVED_FLAGS or REMOVED_FLAGS[k] != v]
+    bad = [f"{cli_flag(k)} {v}" for k, v in flags.items() if k not in known and (k, v) not in REMOVED_FLAGS.items()]
     if bad:
         raise ValueError(f"the run was saved with flags this hcrl.py does not have: {', '.join(bad)}")
     return Args(**{k: v for k, v in flags.items() if k in known})

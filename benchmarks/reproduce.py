@@ -726,6 +726,12 @@ def has_checkpoint(run: Path) -> bool:
     return any((run / "checkpoints").glob("step_*.npz"))
 
 
+def held_here(group: Group, work: Path) -> bool:
+    """WORK holds a checkpoint of the group's run: it goes on from there, on this machine only."""
+    run = find_run(work / group.row.id / group.name)
+    return run is not None and has_checkpoint(run)
+
+
 class Job:
     def __init__(self, group: Group, slot: int, cmd: List[str], work_dir: Path, pin: bool, cache: Path):
         self.group, self.row, self.slot, self.cmd, self.work_dir = group, group.row, slot, cmd, work_dir
@@ -800,7 +806,7 @@ def held_first(pending: List[Group], work: Path) -> List[Group]:
     lives only as long as the machine, while a group not begun can start on any later one (a
     row-order queue once left a paused 5-seed group waiting behind a new group of an earlier row,
     and the machine went back with its checkpoint)."""
-    held = [g for g in pending if (run := find_run(work / g.row.id / g.name)) is not None and has_checkpoint(run)]
+    held = [g for g in pending if held_here(g, work)]
     return held + [g for g in pending if g not in held]
 
 
@@ -908,8 +914,7 @@ def fits(group: Group, work: Path, left: float, multi_call: bool, calls: int = 1
     """Why a group that WORK does not hold is not started with `left` seconds of this call to go
     and `calls` - 1 calls to follow on this machine (None: it is): it takes more calls than that,
     or more time than they leave."""
-    run = find_run(work / group.row.id / group.name)
-    if run is not None and has_checkpoint(run):
+    if held_here(group, work):
         return None  # it goes on from its checkpoint, whatever is left: it pauses in time
     est = estimate_s(group.row, group.seeds)
     if est is None:
