@@ -71,22 +71,23 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (--concurrent-kernels is the default since 2026-12-24, so every HCRL group
-#                   from then on runs faster than its estimate; the update alone: -26%): the reproduction
-#                   first (BUDGET=545, --calls 2 then --calls 1), then STAGE=side_by_side for #21's
-#                   targets (carry .whl and .anchor; LIMIT=150, two calls: SBS="anchor:spring
-#                   hcrl:spring crl:spring hcrl:spring:lhs", then SBS="anchor:mjx hcrl:mjx crl:mjx
-#                   hcrl:spring:s5"; hcrl:spring and hcrl:spring:lhs share a seed, so their
-#                   progress.csv columns other than time should agree to the bit: the whole run,
-#                   collect included, under both schedules), then update_bound's rest (`UB_SKIP="s1
-#                   s1_matmul concurrent" UB_SECONDS=250`, chained; machines were taken back 360-450 s
-#                   into a call on 2026-12-24, twice, so those calls stay short)
+#                   Next (side by side ran on an H200 on 2026-12-24, BENCHMARKS §24; GPU reruns of one
+#                   seed differ unless XLA's deterministic ops are on, §24a): first update_bound's rest
+#                   for #21's 5-seed bound (`UB_SKIP="s1 s1_matmul concurrent" UB_SECONDS=250`, chained:
+#                   s5, s5_concurrent, concurrent_crl, loops_concurrent, ...), then STAGE=side_by_side
+#                   LIMIT=150 SBS="hcrl:spring:det hcrl:spring:det:lhs hcrl:spring:det" (carry .whl,
+#                   .anchor): the concurrent schedule's whole run against LHS's, bit for bit, with a
+#                   rerun beside them to show that det runs agree; then STAGE=headline (the README's
+#                   10M end-to-end time under today's defaults); then the reproduction (BUDGET=545,
+#                   --calls 2 then --calls 1; machines were taken back 360-450 s into a call on
+#                   2026-12-24, twice, so update_bound calls stay short)
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
 #                   .trees/NAME with its COMMIT file, carried), one run per item of SBS (default
-#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:sN] (N seeds;
-#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels);
+#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:det][:sN] (N seeds;
+#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels;
+#                   det: XLA's deterministic GPU ops, so that two runs of one seed agree to the bit);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
 set -u
@@ -186,6 +187,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
   [ -f "$ut/COMMIT" ] && echo "tree $ut at $(cat "$ut/COMMIT")" | tee "$OUT/sbs/TREE_COMMIT"
   for item in ${SBS:-anchor:spring hcrl:spring crl:spring anchor:mjx hcrl:mjx crl:mjx hcrl:spring:s5}; do
     IFS=: read -r algo backend mods <<< "$item"; name=sbs_${item//:/_}
+    n=1; while [ -e "$OUT/sbs/${name}.log" ] || [ -d "$OUT/sbs/$name" ]; do n=$((n + 1)); name=sbs_${item//:/_}_$n; done  # a rerun
     if [ "$algo" = anchor ]; then
       echo "RUN $name $(date +%T)"
       ( [ "$backend" = mjx ] && export BACKEND=mjx; [ -d /tmp/site/jaxgcrl ] && export SKIP_INSTALL=1; OUT=$OUT/sbs/$name NUM_EVALS=5 timeout ${LIMIT:-560} \
@@ -196,7 +198,8 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
         s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;;
-        bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="--xla_gpu_autotune_level=0" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
+        bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" ;;
+        det) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_deterministic_ops=true" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done
       HCRL=$ut/hcrl.py OUT=$OUT/sbs run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS
       speeds "$name" "$OUT/sbs/${name}_summary.json"
