@@ -1335,8 +1335,8 @@ def test_reproduce_permutation_p_is_a_two_sided_exact_test(a, b, shift):
 def test_reproduce_groups_fit_their_calls():
     """Every paper row's groups at --calls 1, 2, 3 take at most that many calls, one more seed would
     not (unless the row has no more), more calls never make groups smaller, and `run` starts a group
-    only where this call and the calls after it hold it. ant__hcrl: 3+2 seeds in one call each,
-    all 5 over two calls."""
+    only where this call and the calls after it hold it. ant_u_maze__hcrl: 3+2 seeds in one call
+    each, all 5 over two calls."""
     R = benchmark("reproduce")
     table = R.TABLES["paper"]()
     for row in table.rows:
@@ -1347,12 +1347,12 @@ def test_reproduce_groups_fit_their_calls():
                 continue  # one seed is more than c calls: one seed per group, --multi-call
             assert R.calls_needed(R.estimate_s(row, k)) <= c, (row.id, c, k)
             assert k == row.seeds or R.calls_needed(R.estimate_s(row, k + 1)) > c, (row.id, c, k)
-    ant = table.by_id("ant__hcrl")
-    assert R.split_seeds(range(1, 6), R.group_size(ant)) == [(1, 3), (4, 5)]
-    assert R.group_size(ant, None, 2) == 5 and R.group_size(ant, 2, 3) == 2  # --group-size wins
-    whole, work = R.Group(ant, 1, 5), R.Path(os.devnull)
-    est = R.estimate_s(ant, 5)
-    assert R.calls_needed(est) == 2 and R.group_cost_s(ant, 5) == est + R.RESTART_S
+    maze = table.by_id("ant_u_maze__hcrl")
+    assert R.split_seeds(range(1, 6), R.group_size(maze)) == [(1, 3), (4, 5)]
+    assert R.group_size(maze, None, 2) == 5 and R.group_size(maze, 2, 3) == 2  # --group-size wins
+    whole, work = R.Group(maze, 1, 5), R.Path(os.devnull)
+    est = R.estimate_s(maze, 5)
+    assert R.calls_needed(est) == 2 and R.group_cost_s(maze, 5) == est + R.RESTART_S
     assert "more than 1" in R.fits(whole, work, 540.0, False, 1) and R.fits(whole, work, 540.0, True, 1) is None
     later = R.GROUP_TARGET_S - R.RESTART_S  # what the second call gives the group
     assert R.fits(whole, work, est + R.STARTUP_S - later + 1.0, False, 2) is None

@@ -432,9 +432,18 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
     "pusher_easy": 53_537, "pusher_hard": 53_235, "arm_push_easy": 6_412, "arm_push_hard": 6_919}
 PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
 _HCRL_UPDATE = 72.2 - PHYSICS_S["ant"]
-FIXED_S = {"hcrl": 298.0, "crl": 237.0, "sac": 298.0, "sac_her": 298.0, "td3": 298.0, "td3_her": 298.0}
-UPDATE_S = {"hcrl": _HCRL_UPDATE, "crl": 39.0 - PHYSICS_S["ant"], "sac": 1.24 * _HCRL_UPDATE,
-            "sac_her": 1.24 * _HCRL_UPDATE, "td3": 0.8 * 1.24 * _HCRL_UPDATE, "td3_her": 0.8 * 1.24 * _HCRL_UPDATE}
+# HCRL under the concurrent schedule (hcrl.py's default since 503a490): ant_region's seeds 4-5
+# took 303 s (summary.json, an H200, 2026-12-24) where the fit above, made under XLA's LHS, says
+# 442 s: 0.686 of it, applied to HCRL's fixed part and to its per-seed part on ant alike (the
+# physics of heavier tasks stays as measured). The 1M-step runs of BENCHMARKS.md §24, one seed and
+# five, put the fixed part lower still, so this errs long. CRL, SAC and TD3 keep their LHS fits
+# until a group of theirs is timed under the schedule.
+CONCURRENT_X = 303.0 / (298.0 + 2 * 72.2)
+FIXED_S = {"hcrl": CONCURRENT_X * 298.0, "crl": 237.0, "sac": 298.0, "sac_her": 298.0, "td3": 298.0,
+           "td3_her": 298.0}
+UPDATE_S = {"hcrl": CONCURRENT_X * 72.2 - PHYSICS_S["ant"], "crl": 39.0 - PHYSICS_S["ant"],
+            "sac": 1.24 * _HCRL_UPDATE, "sac_her": 1.24 * _HCRL_UPDATE, "td3": 0.8 * 1.24 * _HCRL_UPDATE,
+            "td3_her": 0.8 * 1.24 * _HCRL_UPDATE}
 
 
 def estimate_s(row: Row, seeds: int) -> Optional[float]:
@@ -464,11 +473,11 @@ def group_size(row: Row, override: Optional[int] = None, calls: int = 1) -> int:
     `calls` consecutive calls (at least one: a row whose one seed does not fit runs one seed per
     group, each over several calls on one warm machine).
 
-    Bigger groups cost less per seed: about 300 s of a group does not grow with its seeds (compile,
+    Bigger groups cost less per seed: 200-300 s of a group does not grow with its seeds (compile,
     prefill, and the training step's latency-bound update: FIXED_S). So `--calls 2` sizes groups
-    for two calls on one warm machine (ant__hcrl: 5 seeds in one group, 714 s with its restart,
-    instead of 3+2 at 957 s), at the risk of losing the first call's part should the machine go
-    before the second."""
+    for two calls on one warm machine (ant_u_maze__hcrl: 5 seeds in one group, 642 s with its
+    restart, instead of 3+2 at 791 s), at the risk of losing the first call's part should the
+    machine go before the second."""
     if override or row.group:
         return max(1, min(row.seeds, override or row.group))
     fits = [k for k in range(1, row.seeds + 1) if calls_needed(estimate_s(row, k) or 0.0) <= calls]
