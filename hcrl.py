@@ -174,6 +174,11 @@ class Args:
     (xla_gpu_command_buffer_scheduling_mode CONCURRENT) instead of one after another (LHS, XLA's
     default, which --no-concurrent-kernels keeps). The same kernels, so the same numbers (speed
     only: an HCRL update 26% faster on an H100, its outputs bit for bit LHS's). No effect on a CPU"""
+    seed_chains: bool = False
+    """with --num-seeds > 1: each seed's minibatch update runs as its own chain of one-seed kernels
+    within the step, instead of one chain of kernels batched over the seeds, so that the GPU's
+    concurrent schedule can run the seeds' chains side by side (speed only, float rounding; a
+    longer compile)"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -312,6 +317,8 @@ def shape_errors(args: Args) -> list:
     if args.global_negatives and (args.num_devices == 1 or args.algo in BASELINES):
         errors.append("--global-negatives gathers contrastive negatives across devices: it needs "
                       "--num-devices > 1 and --algo hcrl or crl")
+    if args.seed_chains and args.num_seeds == 1:
+        errors.append("--seed-chains runs each seed's updates as a chain of its own: it needs --num-seeds > 1")
     return errors
 
 
@@ -743,6 +750,22 @@ def over_seeds(f, num_seeds: int):
     return lambda *xs: jax.tree.map(lambda y: y[None], f(*jax.tree.map(lambda x: x[0], xs)))
 
 
+def seed_by_seed(f):
+    """f that, under over_seeds' vmap, runs once per seed (a Python loop over the seed axis, the
+    results stacked) instead of batched: K chains of one seed's small kernels in one program
+    rather than one chain of K-seed kernels (--seed-chains). The chains share nothing, so a GPU's
+    concurrent schedule may run them side by side. Outside a vmap it is f."""
+    g = jax.custom_batching.custom_vmap(f)
+
+    @g.def_vmap
+    def per_seed(axis_size, in_batched, *args):
+        seed = lambda i: [jax.tree.map(lambda x, b: x[i] if b else x, a, bs) for a, bs in zip(args, in_batched)]
+        out = jax.tree.map(lambda *xs: jnp.stack(xs), *[f(*seed(i)) for i in range(axis_size)])
+        return out, jax.tree.map(lambda _: True, out)
+
+    return g
+
+
 def mesh(num_devices: int):
     return jax.sharding.Mesh(np.array(jax.devices()[:num_devices]), (AXIS,))
 
@@ -1118,6 +1141,9 @@ def make_collect(args: Args, env, algo: Algorithm, dev: Devices):
 
 
 def make_update_loop(args: Args, update_fn):
+    if args.seed_chains:
+        update_fn = seed_by_seed(update_fn)
+
     def update_loop(carry, batches_and_keys):
         """A training step's minibatch updates, in order (a scan). Its metrics are those of the
         last update: XLA drops the others' as dead code, which saves their kernels in every

@@ -608,6 +608,29 @@ def test_update_unroll_changes_no_number(algo_args):
         4 if algo_args else 1)
 
 
+@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
+def test_seed_chains_take_the_same_steps_as_batched_seeds(algo_args):
+    """--seed-chains runs each seed's updates as a chain of its own (speed only): two seeds'
+    update loops, each on its own minibatches and keys, land where the seed-batched loop takes
+    them, up to float rounding; and the program holds one chain per seed (twice the batched
+    program's matrix products), so the flag is not a no-op."""
+    args, _, ts, b = nets_and_batch(("--num-seeds", "2", *algo_args))
+    scale = jnp.array([1.0, -0.5]).reshape(2, 1, 1, 1)  # seed 1's minibatches differ from seed 0's
+    bs = jax.tree.map(lambda x: scale * jnp.stack([x] * 3)[None], b)
+    keys = jax.random.split(jax.random.PRNGKey(4), 6).reshape(2, 3, -1)
+    runs, dots = [], []
+    for chains in (False, True):
+        tr = hcrl.make_train(dataclasses.replace(args, seed_chains=chains), envs.make_env("point_mass"))
+        start = jax.vmap(tr.init)(jax.random.split(jax.random.PRNGKey(0), 2))
+        loop = jax.jit(hcrl.over_seeds(tr.update_loop, 2))
+        dots.append(loop.lower((start.params, start.opt), (bs, keys)).as_text().count("dot_general"))
+        runs.append(loop((start.params, start.opt), (bs, keys))[0][0])
+    assert_same_steps(*runs, start.params)
+    for leaf in jax.tree.leaves(runs[1]):  # the seeds stay apart (not every chain fed seed 0)
+        assert not np.allclose(leaf[0], leaf[1])
+    assert dots[1] == 2 * dots[0] > 0
+
+
 def assert_same_steps(params_a, params_b, start):
     """Two speed variants of the same updates: equal up to float rounding, and moved from start."""
     assert jax.tree.structure(params_a) == jax.tree.structure(params_b)
@@ -1681,6 +1704,7 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--num-devices", "2", "--batch-size", "9"], "--batch-size 9 must be divisible by --num-devices"),
     (["--global-negatives"], "--global-negatives"),
     (["--algo", "sac", "--num-devices", "2", "--global-negatives"], "--global-negatives"),
+    (["--seed-chains"], "--seed-chains .* needs --num-seeds > 1"),
 ])
 def test_bad_input_names_the_flag(tmp_path, argv, flag):
     with pytest.raises(ValueError, match=flag):

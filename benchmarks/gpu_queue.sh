@@ -26,11 +26,12 @@
 #                   seed); hcrl with --energy-matmul; hcrl and crl with the command buffers' kernels
 #                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
 #                   such row also times the default in its process and compares the outputs bit for
-#                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; hcrl with loops in the graphs
+#                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that, and with --seed-chains (§25:
+#                   each seed's update its own chain of kernels); hcrl with loops in the graphs
 #                   too; hcrl at 5 seeds with --energy-matmul; hcrl on
 #                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
-#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,
+#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,s5_chains,loops_concurrent,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
 #                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, concurrent on an H100,
 #                   BENCHMARKS §22; the
@@ -73,8 +74,9 @@
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
 #                   Next (side by side ran on an H200 on 2026-12-24, BENCHMARKS §24; GPU reruns of one
 #                   seed differ unless XLA's deterministic ops are on, §24a): first update_bound's rest
-#                   for #21's 5-seed bound (`UB_SKIP="s1 s1_matmul concurrent" UB_SECONDS=250`, chained:
-#                   s5, s5_concurrent, concurrent_crl, loops_concurrent, ...), then STAGE=side_by_side
+#                   for #21's 5-seed bound (`UB_SKIP="s1 s1_matmul concurrent s5" UB_SECONDS=250`, chained:
+#                   concurrent_crl, s5_concurrent (which times LHS too, so s5 adds nothing), s5_chains,
+#                   loops_concurrent, ...), then STAGE=side_by_side
 #                   LIMIT=150 SBS="hcrl:spring:det hcrl:spring:det:lhs hcrl:spring:det" (carry .whl,
 #                   .anchor): the concurrent schedule's whole run against LHS's, bit for bit, with a
 #                   rerun beside them to show that det runs agree; then STAGE=headline (the README's
@@ -161,6 +163,7 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp concurrent_crl --algos crl $cc
   tp s5 --algos hcrl --num-seeds 5
   tp s5_concurrent --algos hcrl --num-seeds 5 $cc
+  tp s5_chains --algos hcrl --num-seeds 5 $cc --set seed_chains=True
   # XLA's default command types with WHILE and CONDITIONAL added (a per-program option takes the
   # whole list, not env_profile's "+WHILE" form): the scan of updates and the collect's loops as graphs
   tp loops_concurrent --algos hcrl $cc \

@@ -174,6 +174,13 @@ HCRL_MUTANTS = {
                              "CONCURRENT_KERNELS if args.concurrent_kernels else None)", "None)"),
     "concurrent_default_off": ("the command buffers' concurrent schedule off by default",
                                "concurrent_kernels: bool = True", "concurrent_kernels: bool = False"),
+    "seed_chains_not_wired": ("--seed-chains leaves the update batched over the seeds",
+                              "        update_fn = seed_by_seed(update_fn)\n", "        pass\n"),
+    "seed_chains_one_seed": ("--seed-chains feeds every seed's chain seed 0's state",
+                             "lambda x, b: x[i] if b else x", "lambda x, b: x[0] if b else x"),
+    "seed_chains_unstacked": ("--seed-chains returns the last seed's result for every seed",
+                              "jax.tree.map(lambda *xs: jnp.stack(xs), *[f(*seed(i)) for i in range(axis_size)])",
+                              "jax.tree.map(lambda *xs: jnp.stack([xs[-1]] * len(xs)), *[f(*seed(i)) for i in range(axis_size)])"),
 }
 
 # name: (what breaks, old text in envs.py, new text): goal maps, success rules, and the
