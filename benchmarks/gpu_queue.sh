@@ -31,7 +31,7 @@
 #                   too; hcrl at 5 seeds with --energy-matmul; hcrl on
 #                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
-#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,s5_chains,loops_concurrent,
+#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,s5_chains,loops_concurrent,loops_concurrent_crl,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
 #                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, concurrent on an H100,
 #                   BENCHMARKS §22; the
@@ -166,8 +166,9 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp s5_chains --algos hcrl --num-seeds 5 $cc --set seed_chains=True
   # XLA's default command types with WHILE and CONDITIONAL added (a per-program option takes the
   # whole list, not env_profile's "+WHILE" form): the scan of updates and the collect's loops as graphs
-  tp loops_concurrent --algos hcrl $cc \
-    xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL
+  loops=xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL
+  tp loops_concurrent --algos hcrl $cc $loops
+  tp loops_concurrent_crl --algos crl $cc $loops  # CRL on spring is 5% short of 1.5x JaxGCRL's (§24)
   tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True
   tp mjx --algos hcrl --backend mjx
   tp s5_crl --algos crl --num-seeds 5
