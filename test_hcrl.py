@@ -614,7 +614,7 @@ def test_seed_chains_take_the_same_steps_as_batched_seeds(algo_args):
     update loops, each on its own minibatches and keys, land where the seed-batched loop takes
     them, up to float rounding; and the program holds one chain per seed (twice the batched
     program's matrix products), so the flag is not a no-op."""
-    args, _, ts, b = nets_and_batch(("--num-seeds", "2", *algo_args))
+    args, _, _, b = nets_and_batch(("--num-seeds", "2", *algo_args))
     scale = jnp.array([1.0, -0.5]).reshape(2, 1, 1, 1)  # seed 1's minibatches differ from seed 0's
     bs = jax.tree.map(lambda x: scale * jnp.stack([x] * 3)[None], b)
     keys = jax.random.split(jax.random.PRNGKey(4), 6).reshape(2, 3, -1)
