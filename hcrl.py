@@ -1937,7 +1937,8 @@ class RunLog:
         summary, segs = self.summary, self.summary["segments"]
         self.seg.update(wall_s=time.time() - self.start, env_steps=self.env_steps)
         summary.update({k: sum(s[k] for s in segs) for k in ("compile_s", "prefill_s", "train_s", "wall_s")})
-        summary["startup_s"] = sum(s.get("startup_s", 0.0) for s in segs)  # segments written before it lack it
+        # segments written before these counters lack them
+        summary.update({k: sum(s.get(k, 0.0) for s in segs) for k in ("startup_s", "start_s")})
         steady = sum(s["steady_env_steps"] for s in segs)
         summary.update(env_steps=self.env_steps, steady_sps=steady / summary["train_s"] if summary["train_s"] else None,
                        end_to_end_sps=self.env_steps * self.args.num_seeds / summary["wall_s"])
@@ -2180,6 +2181,7 @@ def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[st
     print(f"compiled the training epoch in {seg['compile_s']:.1f}s and the evaluation in {evaluate_s:.1f}s"
           + ("" if resumed else ", beside the init and the prefill"), flush=True)
     first_epoch, loop_start, reason, res = log.done, time.time(), None, None
+    seg["start_s"] = loop_start - log.start  # what a user waits for before the first epoch trains
     for epoch in range(log.done, args.num_evals):
         reason = stop.reason(None if log.epoch_s is None else log.epoch_s + log.checkpoints.write_s)
         if reason:

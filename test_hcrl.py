@@ -1588,6 +1588,9 @@ def test_end_to_end_outputs(tmp_path, extra):
     seg = on_disk["segments"][0]
     assert seg["startup_s"] > 0.01 and seg["startup_s"] + seg["prefill_s"] + seg["train_s"] <= seg["wall_s"], seg
     assert seg["compile_s"] <= seg["wall_s"] and on_disk["startup_s"] == seg["startup_s"]
+    # start_s: from there to the first epoch, so the init, the prefill and every compile it waited on
+    assert max(seg["startup_s"] + seg["prefill_s"], seg["compile_s"]) <= seg["start_s"] <= seg["wall_s"] - seg["train_s"]
+    assert on_disk["start_s"] == seg["start_s"]
 
 
 @settings(max_examples=5, deadline=None)

@@ -174,6 +174,8 @@ HCRL_MUTANTS = {
                              "CONCURRENT_KERNELS if args.concurrent_kernels else None)", "None)"),
     "concurrent_default_off": ("the command buffers' concurrent schedule off by default",
                                "concurrent_kernels: bool = True", "concurrent_kernels: bool = False"),
+    "start_from_the_loop": ("start_s counts from the first epoch's compile wait, not main's start",
+                            'seg["start_s"] = loop_start - log.start', 'seg["start_s"] = time.time() - loop_start'),
     "seed_chains_not_wired": ("--seed-chains leaves the update batched over the seeds",
                               "        update_fn = seed_by_seed(update_fn)\n", "        pass\n"),
     "seed_chains_one_seed": ("--seed-chains feeds every seed's chain seed 0's state",
