@@ -77,9 +77,10 @@
 #                   for #21's 5-seed bound (`UB_SKIP="s1 s1_matmul concurrent s5" UB_SECONDS=250`, chained:
 #                   concurrent_crl, s5_concurrent (which times LHS too, so s5 adds nothing), s5_chains,
 #                   loops_concurrent, ...), then STAGE=side_by_side
-#                   LIMIT=150 SBS="hcrl:spring:det hcrl:spring:det:lhs hcrl:spring:det" (carry .whl,
-#                   .anchor): the concurrent schedule's whole run against LHS's, bit for bit, with a
-#                   rerun beside them to show that det runs agree; then STAGE=headline (the README's
+#                   LIMIT=150 SBS="hcrl:spring:det hcrl:spring:det:lhs hcrl:spring:det hcrl:spring:noat"
+#                   (carry .whl, .anchor): the concurrent schedule's whole run against LHS's, bit for
+#                   bit, with a rerun beside them to show that det runs agree, and the start without
+#                   GEMM autotuning (how much of the 23 s epoch compile it is); then STAGE=headline (the README's
 #                   10M end-to-end time under today's defaults); then the reproduction (BUDGET=545,
 #                   --calls 2 then --calls 1; machines were taken back 360-450 s into a call on
 #                   2026-12-24, twice, so update_bound calls stay short)
