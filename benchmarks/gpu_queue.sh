@@ -75,8 +75,10 @@
 #                   Next (side by side ran on an H200 on 2026-12-24, BENCHMARKS §24; GPU reruns of one
 #                   seed differ unless XLA's deterministic ops are on, §24a): first update_bound's rest
 #                   for #21's 5-seed bound (`UB_SKIP="s1 s1_matmul concurrent s5" UB_SECONDS=250`, chained:
-#                   concurrent_crl, s5_concurrent (which times LHS too, so s5 adds nothing), s5_chains,
-#                   loops_concurrent, ...), then STAGE=side_by_side
+#                   concurrent_crl, s5_concurrent (which times LHS too, so s5 adds nothing), then
+#                   s5_chains in a call of its own, since its program is about 5x larger to compile
+#                   (UB_ROW_S=330 UB_SECONDS=340; UB_ROW_S caps one row, default 200 s), then
+#                   loops_concurrent, loops_concurrent_crl, ...), then STAGE=side_by_side
 #                   LIMIT=150 SBS="hcrl:spring:det hcrl:spring:det:lhs hcrl:spring:det hcrl:spring:noat"
 #                   (carry .whl, .anchor): the concurrent schedule's whole run against LHS's, bit for
 #                   bit, with a rerun beside them to show that det runs agree, and the start without
@@ -155,7 +157,8 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
     [ $left -gt 60 ] || { echo "update_bound $name: skipped, ${left}s left"; return; }
     case " ${UB_SKIP:-} " in *" $name "*) echo "update_bound $name: skipped (UB_SKIP)"; return ;; esac
     echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
-    timeout $((left < 200 ? left : 200)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
+    local cap=${UB_ROW_S:-200}
+    timeout $((left < cap ? left : cap)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
       --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced|  with)|Error"; }
   tp s1 --algos hcrl crl
   tp s1_matmul --algos hcrl --set energy_matmul=True
