@@ -77,7 +77,8 @@
 #                   for #21's 5-seed bound (`UB_SKIP="s1 s1_matmul concurrent s5" UB_SECONDS=250`, chained:
 #                   concurrent_crl, s5_concurrent (which times LHS too, so s5 adds nothing), then
 #                   s5_chains in a call of its own, since its program is about 5x larger to compile
-#                   (UB_ROW_S=330 UB_SECONDS=340; UB_ROW_S caps one row, default 200 s), then
+#                   (UB_ONLY=s5_chains UB_ROW_S=330 UB_SECONDS=340; UB_ROW_S caps one row, default
+#                   200 s; UB_ONLY runs only the rows it names), then
 #                   loops_concurrent, loops_concurrent_crl, ...), then STAGE=side_by_side
 #                   LIMIT=150 SBS="hcrl:spring:det hcrl:spring:det:lhs hcrl:spring:det hcrl:spring:noat"
 #                   (carry .whl, .anchor): the concurrent schedule's whole run against LHS's, bit for
@@ -156,6 +157,7 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp() { local name=$1 left=$((ub - SECONDS + STAGE_START)); shift
     [ $left -gt 60 ] || { echo "update_bound $name: skipped, ${left}s left"; return; }
     case " ${UB_SKIP:-} " in *" $name "*) echo "update_bound $name: skipped (UB_SKIP)"; return ;; esac
+    [ -z "${UB_ONLY:-}" ] || case " $UB_ONLY " in *" $name "*) ;; *) return ;; esac  # UB_ONLY: just these
     echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
     local cap=${UB_ROW_S:-200}
     timeout $((left < cap ? left : cap)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
