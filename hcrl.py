@@ -1932,6 +1932,11 @@ class RunLog:
         self.summary["final"] = {m: {"per_seed": v.tolist(), "mean": float(v.mean()), "std": float(v.std())}
                                  for m, v in res.items()}
 
+    def training_starts(self) -> None:
+        """start_s: from main's start to the first training epoch, so every compile, the init and
+        the prefill: what a user waits for before anything trains."""
+        self.seg["start_s"] = time.time() - self.start
+
     def update_totals(self) -> None:
         """The whole run's counters: every segment's times, this one's up to now."""
         summary, segs = self.summary, self.summary["segments"]
@@ -2181,7 +2186,7 @@ def train_epochs(run: Run, ts: TrainState, resumed: bool, stop: Stop) -> Dict[st
     print(f"compiled the training epoch in {seg['compile_s']:.1f}s and the evaluation in {evaluate_s:.1f}s"
           + ("" if resumed else ", beside the init and the prefill"), flush=True)
     first_epoch, loop_start, reason, res = log.done, time.time(), None, None
-    seg["start_s"] = loop_start - log.start  # what a user waits for before the first epoch trains
+    log.training_starts()
     for epoch in range(log.done, args.num_evals):
         reason = stop.reason(None if log.epoch_s is None else log.epoch_s + log.checkpoints.write_s)
         if reason:

@@ -1598,7 +1598,8 @@ def test_end_to_end_outputs(tmp_path, extra):
 def test_the_runs_clock_starts_where_main_began(tmp_path_factory, before):
     """RunLog keeps the time main began as the run's clock (what the stop budget, elapsed_s and
     wall_s count from), and startup_s is the time from there to the log's opening: the env, the
-    tracing, the init and the compiles begun beside it are on the clock."""
+    tracing, the init and the compiles begun beside it are on the clock; start_s, from there to
+    the first training epoch, too."""
     args, *_ = nets_and_batch()
     started = time.time() - before
     log = hcrl.RunLog(args, args, str(tmp_path_factory.mktemp("log")), hcrl.run_plan(args), np.arange(1, 2), 1, started)
@@ -1606,6 +1607,10 @@ def test_the_runs_clock_starts_where_main_began(tmp_path_factory, before):
         assert log.start == started and log.seg["startup_s"] == pytest.approx(before, abs=1.0)
         log.update_totals()
         assert log.summary["startup_s"] == log.seg["startup_s"] <= log.seg["wall_s"]
+        log.training_starts()  # start_s counts from main's start too, not from the log's opening
+        log.update_totals()
+        assert log.seg["start_s"] == pytest.approx(before, abs=1.0) and log.seg["start_s"] >= log.seg["startup_s"]
+        assert log.summary["start_s"] == log.seg["start_s"]
     finally:
         log.logger.close()
 
