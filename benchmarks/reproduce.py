@@ -431,17 +431,18 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
     "reacher": 223_613, "cheetah": 39_005,
     "pusher_easy": 53_537, "pusher_hard": 53_235, "arm_push_easy": 6_412, "arm_push_hard": 6_919}
 PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
-_HCRL_UPDATE = 72.2 - PHYSICS_S["ant"]
+_HCRL_FIXED, _HCRL_SEED = 298.0, 72.2  # the LHS fit of ant__hcrl's groups above
+_HCRL_UPDATE = _HCRL_SEED - PHYSICS_S["ant"]
 # HCRL under the concurrent schedule (hcrl.py's default since 503a490): ant_region's seeds 4-5
 # took 303 s (summary.json, an H200, 2026-12-24) where the fit above, made under XLA's LHS, says
 # 442 s: 0.686 of it, applied to HCRL's fixed part and to its per-seed part on ant alike (the
 # physics of heavier tasks stays as measured). The 1M-step runs of BENCHMARKS.md §24, one seed and
 # five, put the fixed part lower still, so this errs long. CRL, SAC and TD3 keep their LHS fits
 # until a group of theirs is timed under the schedule.
-CONCURRENT_X = 303.0 / (298.0 + 2 * 72.2)
-FIXED_S = {"hcrl": CONCURRENT_X * 298.0, "crl": 237.0, "sac": 298.0, "sac_her": 298.0, "td3": 298.0,
-           "td3_her": 298.0}
-UPDATE_S = {"hcrl": CONCURRENT_X * 72.2 - PHYSICS_S["ant"], "crl": 39.0 - PHYSICS_S["ant"],
+CONCURRENT_X = 303.0 / (_HCRL_FIXED + 2 * _HCRL_SEED)
+FIXED_S = {"hcrl": CONCURRENT_X * _HCRL_FIXED, "crl": 237.0,
+           **dict.fromkeys(("sac", "sac_her", "td3", "td3_her"), _HCRL_FIXED)}
+UPDATE_S = {"hcrl": CONCURRENT_X * _HCRL_SEED - PHYSICS_S["ant"], "crl": 39.0 - PHYSICS_S["ant"],
             "sac": 1.24 * _HCRL_UPDATE, "sac_her": 1.24 * _HCRL_UPDATE, "td3": 0.8 * 1.24 * _HCRL_UPDATE,
             "td3_her": 0.8 * 1.24 * _HCRL_UPDATE}
 
