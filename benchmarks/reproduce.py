@@ -437,12 +437,16 @@ _HCRL_UPDATE = _HCRL_SEED - PHYSICS_S["ant"]
 # took 303 s (summary.json, an H200, 2026-12-24) where the fit above, made under XLA's LHS, says
 # 442 s: 0.686 of it, applied to HCRL's fixed part and to its per-seed part on ant alike (the
 # physics of heavier tasks stays as measured). The 1M-step runs of BENCHMARKS.md §24, one seed and
-# five, put the fixed part lower still, so this errs long. CRL, SAC and TD3 keep their LHS fits
-# until a group of theirs is timed under the schedule.
+# five, put the fixed part lower still, so this errs long. CRL the same way: ant_region's five
+# seeds took 288.6 s (an H200, 2026-12-24) against its LHS fit's 432 s. SAC and TD3 keep their
+# LHS fits until a group of theirs is timed under the schedule.
 CONCURRENT_X = 303.0 / (_HCRL_FIXED + 2 * _HCRL_SEED)
-FIXED_S = {"hcrl": CONCURRENT_X * _HCRL_FIXED, "crl": 237.0,
+_CRL_FIXED, _CRL_SEED = 237.0, 39.0  # the LHS fit of CRL's groups on ant
+CRL_CONCURRENT_X = 288.6 / (_CRL_FIXED + 5 * _CRL_SEED)
+FIXED_S = {"hcrl": CONCURRENT_X * _HCRL_FIXED, "crl": CRL_CONCURRENT_X * _CRL_FIXED,
            **dict.fromkeys(("sac", "sac_her", "td3", "td3_her"), _HCRL_FIXED)}
-UPDATE_S = {"hcrl": CONCURRENT_X * _HCRL_SEED - PHYSICS_S["ant"], "crl": 39.0 - PHYSICS_S["ant"],
+UPDATE_S = {"hcrl": CONCURRENT_X * _HCRL_SEED - PHYSICS_S["ant"],
+            "crl": CRL_CONCURRENT_X * _CRL_SEED - PHYSICS_S["ant"],
             "sac": 1.24 * _HCRL_UPDATE, "sac_her": 1.24 * _HCRL_UPDATE, "td3": 0.8 * 1.24 * _HCRL_UPDATE,
             "td3_her": 0.8 * 1.24 * _HCRL_UPDATE}
 
