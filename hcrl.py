@@ -174,11 +174,11 @@ class Args:
     (xla_gpu_command_buffer_scheduling_mode CONCURRENT) instead of one after another (LHS, XLA's
     default, which --no-concurrent-kernels keeps). The same kernels, so the same numbers (speed
     only: an HCRL update 26% faster on an H100, its outputs bit for bit LHS's). No effect on a CPU"""
-    seed_chains: bool = False
-    """with --num-seeds > 1: each seed's minibatch update runs as its own chain of one-seed kernels
-    within the step, instead of one chain of kernels batched over the seeds, so that the GPU's
-    concurrent schedule can run the seeds' chains side by side (speed only, float rounding; a
-    longer compile)"""
+    graph_loops: bool = True
+    """GPU: while loops and conditionals (the update scan, the collect's unroll, a solver's
+    iterations) run inside the command buffers too, instead of the host launching each trip's
+    graph (--no-graph-loops keeps XLA's default command types). The same kernels, so the same
+    numbers (speed only: a CRL training step 13% shorter on an H200). No effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -317,8 +317,6 @@ def shape_errors(args: Args) -> list:
     if args.global_negatives and (args.num_devices == 1 or args.algo in BASELINES):
         errors.append("--global-negatives gathers contrastive negatives across devices: it needs "
                       "--num-devices > 1 and --algo hcrl or crl")
-    if args.seed_chains and args.num_seeds == 1:
-        errors.append("--seed-chains runs each seed's updates as a chain of its own: it needs --num-seeds > 1")
     return errors
 
 
@@ -750,22 +748,6 @@ def over_seeds(f, num_seeds: int):
     return lambda *xs: jax.tree.map(lambda y: y[None], f(*jax.tree.map(lambda x: x[0], xs)))
 
 
-def seed_by_seed(f):
-    """f that, under over_seeds' vmap, runs once per seed (a Python loop over the seed axis, the
-    results stacked) instead of batched: K chains of one seed's small kernels in one program
-    rather than one chain of K-seed kernels (--seed-chains). The chains share nothing, so a GPU's
-    concurrent schedule may run them side by side. Outside a vmap it is f."""
-    g = jax.custom_batching.custom_vmap(f)
-
-    @g.def_vmap
-    def per_seed(axis_size, in_batched, *args):
-        seed = lambda i: [jax.tree.map(lambda x, b: x[i] if b else x, a, bs) for a, bs in zip(args, in_batched)]
-        out = jax.tree.map(lambda *xs: jnp.stack(xs), *[f(*seed(i)) for i in range(axis_size)])
-        return out, jax.tree.map(lambda _: True, out)
-
-    return g
-
-
 def mesh(num_devices: int):
     return jax.sharding.Mesh(np.array(jax.devices()[:num_devices]), (AXIS,))
 
@@ -1141,9 +1123,6 @@ def make_collect(args: Args, env, algo: Algorithm, dev: Devices):
 
 
 def make_update_loop(args: Args, update_fn):
-    if args.seed_chains:
-        update_fn = seed_by_seed(update_fn)
-
     def update_loop(carry, batches_and_keys):
         """A training step's minibatch updates, in order (a scan). Its metrics are those of the
         last update: XLA drops the others' as dead code, which saves their kernels in every
@@ -1999,6 +1978,19 @@ OLDER_CPU_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
 # CONCURRENT keeps only the true dependencies in the CUDA graph: on an H100 an HCRL update took
 # 202 us instead of 274, with the same outputs to the bit.
 CONCURRENT_KERNELS = {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
+# XLA's default command types (the first six) leave loops and conditionals out of the graphs, so
+# the host launches the graph of every trip: 999 a training step for the update scan, and more for
+# the collect. With WHILE and CONDITIONAL a whole loop is one graph (CUDA's conditional nodes): on
+# an H200 a CRL update took 82 us instead of 92 and its collect 39 ms instead of 45, the updates'
+# outputs the same to the bit. The option takes the whole list, so the defaults are named too.
+GRAPH_LOOPS = {"xla_gpu_enable_command_buffer":
+               "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"}
+
+
+def gpu_compiler_options(args: Args) -> Optional[Dict[str, Any]]:
+    """The command buffers' options that --concurrent-kernels and --graph-loops ask for, or None."""
+    return {**(CONCURRENT_KERNELS if args.concurrent_kernels else {}),
+            **(GRAPH_LOOPS if args.graph_loops else {})} or None
 
 
 @functools.cache
@@ -2019,8 +2011,7 @@ def jitted(train: Train, args: Args, plan: Dict[str, int], report=None):
     program per device (shard_map); the state is donated from call to call. report: the
     epoch's progress callback (train_epoch), or None."""
     whole = jax.sharding.PartitionSpec()
-    options = cpu_compiler_options() if jax.default_backend() == "cpu" else (
-        CONCURRENT_KERNELS if args.concurrent_kernels else None)
+    options = cpu_compiler_options() if jax.default_backend() == "cpu" else gpu_compiler_options(args)
 
     def parallel(f, in_specs, out_specs, **jit_kw):
         return jax.jit(over_devices(over_seeds(f, args.num_seeds), args.num_devices, in_specs, out_specs),
@@ -2272,7 +2263,9 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
 
 # Flags that a later hcrl.py removed, each with the value under which a run saved with it means
 # what it meant then: such a run still resumes; with another value it cannot.
-REMOVED_FLAGS = {"pallas_mlp": False}  # 2026-12-24: its fused MLPs were 3.2x slower on an H100
+# 2026-12-24: --pallas-mlp's fused MLPs were 3.2x slower on an H100; --seed-chains' per-seed
+# chains of kernels made a 5-seed update 2.7x slower on an H200
+REMOVED_FLAGS = {"pallas_mlp": False, "seed_chains": False}
 
 
 def args_of_run(flags: Dict[str, Any]) -> Args:

@@ -608,29 +608,6 @@ def test_update_unroll_changes_no_number(algo_args):
         4 if algo_args else 1)
 
 
-@pytest.mark.parametrize("algo_args", [[], ["--algo", "crl"]])
-def test_seed_chains_take_the_same_steps_as_batched_seeds(algo_args):
-    """--seed-chains runs each seed's updates as a chain of its own (speed only): two seeds'
-    update loops, each on its own minibatches and keys, land where the seed-batched loop takes
-    them, up to float rounding; and the program holds one chain per seed (twice the batched
-    program's matrix products), so the flag is not a no-op."""
-    args, _, _, b = nets_and_batch(("--num-seeds", "2", *algo_args))
-    scale = jnp.array([1.0, -0.5]).reshape(2, 1, 1, 1)  # seed 1's minibatches differ from seed 0's
-    bs = jax.tree.map(lambda x: scale * jnp.stack([x] * 3)[None], b)
-    keys = jax.random.split(jax.random.PRNGKey(4), 6).reshape(2, 3, -1)
-    runs, dots = [], []
-    for chains in (False, True):
-        tr = hcrl.make_train(dataclasses.replace(args, seed_chains=chains), envs.make_env("point_mass"))
-        start = jax.vmap(tr.init)(jax.random.split(jax.random.PRNGKey(0), 2))
-        loop = jax.jit(hcrl.over_seeds(tr.update_loop, 2))
-        dots.append(loop.lower((start.params, start.opt), (bs, keys)).as_text().count("dot_general"))
-        runs.append(loop((start.params, start.opt), (bs, keys))[0][0])
-    assert_same_steps(*runs, start.params)
-    for leaf in jax.tree.leaves(runs[1]):  # the seeds stay apart (not every chain fed seed 0)
-        assert not np.allclose(leaf[0], leaf[1])
-    assert dots[1] == 2 * dots[0] > 0
-
-
 def assert_same_steps(params_a, params_b, start):
     """Two speed variants of the same updates: equal up to float rounding, and moved from start."""
     assert jax.tree.structure(params_a) == jax.tree.structure(params_b)
@@ -1615,16 +1592,21 @@ def test_the_runs_clock_starts_where_main_began(tmp_path_factory, before):
         log.logger.close()
 
 
-@pytest.mark.parametrize("backend,concurrent", [("cpu", False), ("gpu", False), ("cpu", True), ("gpu", True)])
-def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend, concurrent):
+@pytest.mark.parametrize("backend", ["cpu", "gpu"])
+@pytest.mark.parametrize("concurrent,loops", [(True, True), (False, True), (True, False), (False, False)])
+def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend, concurrent, loops):
     """init, prefill, the epoch and evaluate each get cpu_compiler_options() (the older fusion
     emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
-    is the CPU; off a CPU each of them gets the concurrent schedule of the command buffers, the
-    default (and XLA takes the option by that name), and none under --no-concurrent-kernels.
-    Traced only: jax.jit is replaced by a recorder."""
-    args, train, _, _ = nets_and_batch(("--num-seeds", "2") + (() if concurrent else ("--no-concurrent-kernels",)))
-    want = hcrl.cpu_compiler_options() if backend == "cpu" else (hcrl.CONCURRENT_KERNELS if concurrent else None)
-    jax.jit(lambda x: x + 1, compiler_options=hcrl.CONCURRENT_KERNELS).lower(1.0).compile()  # a known option
+    is the CPU; off a CPU each of them gets the command buffers' concurrent schedule and their
+    loops as graphs, both defaults (and XLA takes both options by name and value), each dropped by
+    its flag, and no options at all with both off. Traced only: jax.jit is replaced by a recorder."""
+    off = (() if concurrent else ("--no-concurrent-kernels",)) + (() if loops else ("--no-graph-loops",))
+    args, train, _, _ = nets_and_batch(("--num-seeds", "2", *off))
+    gpu = {**(hcrl.CONCURRENT_KERNELS if concurrent else {}), **(hcrl.GRAPH_LOOPS if loops else {})}
+    want = hcrl.cpu_compiler_options() if backend == "cpu" else (gpu or None)
+    if loops:  # a loop nest joins a graph only with both loop kinds, beside the usual kernels
+        assert {"WHILE", "CONDITIONAL", "FUSION", "CUBLAS"} <= set(gpu["xla_gpu_enable_command_buffer"].split(","))
+    jax.jit(lambda x: x + 1, compiler_options=gpu).lower(1.0).compile()  # known options, valid values
     seen = []
     monkeypatch.setattr(hcrl.jax, "default_backend", lambda: backend)
     monkeypatch.setattr(hcrl.jax, "jit", lambda f, **kw: seen.append(kw.get("compiler_options", "absent")) or f)
@@ -1712,7 +1694,6 @@ def test_same_seed_same_parameters_and_save_load_round_trip(tmp_path):
     (["--num-devices", "2", "--batch-size", "9"], "--batch-size 9 must be divisible by --num-devices"),
     (["--global-negatives"], "--global-negatives"),
     (["--algo", "sac", "--num-devices", "2", "--global-negatives"], "--global-negatives"),
-    (["--seed-chains"], "--seed-chains .* needs --num-seeds > 1"),
 ])
 def test_bad_input_names_the_flag(tmp_path, argv, flag):
     with pytest.raises(ValueError, match=flag):
@@ -2117,14 +2098,16 @@ def test_a_run_saved_with_a_removed_flag_resumes_only_at_its_harmless_value(stra
         hcrl.write_checkpoint(path, ck.leaves, json.dumps(manifest))
         return ["--resume", str(run_dir)]
 
-    assert hcrl.REMOVED_FLAGS == {"pallas_mlp": False}
+    removed = {"pallas_mlp": False, "seed_chains": False}
+    assert hcrl.REMOVED_FLAGS == removed
     with pytest.raises(ValueError, match="pass a larger --total-env-steps to extend it"):
-        hcrl.main(hcrl.parse_args(saved_with(pallas_mlp=False)))
-    for extra, named in [({"pallas_mlp": True}, "--pallas-mlp True"), ({"fused_encoders": 1}, "--fused-encoders 1")]:
+        hcrl.main(hcrl.parse_args(saved_with(**removed)))
+    for extra, named in [({"pallas_mlp": True}, "--pallas-mlp True"), ({"seed_chains": True}, "--seed-chains True"),
+                         ({"fused_encoders": 1}, "--fused-encoders 1")]:
         with pytest.raises(ValueError, match=f"does not have: {named}$"):
-            hcrl.parse_args(saved_with(**{"pallas_mlp": False, **extra}))
+            hcrl.parse_args(saved_with(**{**removed, **extra}))
     config = json.load(open(run_dir / "summary.json"))["config"]
-    assert hcrl.args_of_run({**config, "pallas_mlp": False}) == hcrl.args_of_run(config) == hcrl.Args(**config)
+    assert hcrl.args_of_run({**config, **removed}) == hcrl.args_of_run(config) == hcrl.Args(**config)
 
 
 @pytest.mark.parametrize("argv,need", [(["--max-replay-size", "10000000000"], "the replay buffer needs 1.4 TB"),

@@ -26,12 +26,12 @@
 #                   seed); hcrl with --energy-matmul; hcrl and crl with the command buffers' kernels
 #                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
 #                   such row also times the default in its process and compares the outputs bit for
-#                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that, and with --seed-chains (§25:
-#                   each seed's update its own chain of kernels); hcrl with loops in the graphs
-#                   too; hcrl at 5 seeds with --energy-matmul; hcrl on
+#                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; hcrl and crl with
+#                   loops in the graphs too, and hcrl so at 5 seeds (§26); hcrl at 5 seeds with
+#                   --energy-matmul; hcrl on
 #                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
 #                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION); hcrl on MJX without XLA's GEMM
-#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,s5_chains,loops_concurrent,loops_concurrent_crl,
+#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,loops_concurrent_crl,s5_loops,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
 #                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, concurrent on an H100,
 #                   BENCHMARKS §22; the
@@ -72,27 +72,23 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (side by side ran on an H200 on 2026-12-24, BENCHMARKS §24; GPU reruns of one
-#                   seed differ unless XLA's deterministic ops are on, §24a): first update_bound's rest
-#                   for #21's 5-seed bound (`UB_SKIP="s1 s1_matmul concurrent s5" UB_SECONDS=250`, chained:
-#                   concurrent_crl, s5_concurrent (which times LHS too, so s5 adds nothing), then
-#                   s5_chains in a call of its own, since its program is about 5x larger to compile
-#                   (UB_ONLY=s5_chains UB_ROW_S=330 UB_SECONDS=340; UB_ROW_S caps one row, default
-#                   200 s; UB_ONLY runs only the rows it names), then
-#                   loops_concurrent, loops_concurrent_crl, ...), then STAGE=side_by_side
-#                   LIMIT=150 SBS="hcrl:spring:det hcrl:spring:det:lhs hcrl:spring:det hcrl:spring:noat"
-#                   (carry .whl, .anchor): the concurrent schedule's whole run against LHS's, bit for
-#                   bit, with a rerun beside them to show that det runs agree, and the start without
-#                   GEMM autotuning (how much of the 23 s epoch compile it is); then STAGE=headline (the README's
-#                   10M end-to-end time under today's defaults); then the reproduction (BUDGET=545,
-#                   --calls 2 then --calls 1; machines were taken back 360-450 s into a call on
-#                   2026-12-24, twice, so update_bound calls stay short)
+#                   Next (#21's levers and bounds are measured, BENCHMARKS §25a-§28; --graph-loops is
+#                   the default since, untimed in a whole run): first STAGE=side_by_side LIMIT=150
+#                   SBS="anchor:spring crl:spring hcrl:spring crl:spring:noloops hcrl:spring:s5"
+#                   (carry .whl, .anchor; about 330 s), then LIMIT=200 SBS="anchor:mjx crl:mjx hcrl:mjx
+#                   hcrl:mjx:noloops" (about 430 s): #21's side by side under today's defaults, and
+#                   what the loops do to a whole run and to an MJX step; then #20's second task,
+#                   ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545 (CRL's 5 seeds fit one call,
+#                   HCRL's 3+2; --calls 2 then --calls 1 on one warm machine); then the rest of
+#                   update_bound (UB_ONLY="concurrent s5_loops s5_matmul mjx" on an H200, for a
+#                   same-card one-seed baseline) and the reproduction. Machines were taken back
+#                   360-450 s into a call on 2026-12-24, twice, so calls stay under about 450 s
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
 #                   .trees/NAME with its COMMIT file, carried), one run per item of SBS (default
-#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:det][:sN] (N seeds;
-#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels;
+#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:noloops][:det][:sN] (N seeds;
+#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels; noloops: --no-graph-loops;
 #                   det: XLA's deterministic GPU ops, so that two runs of one seed agree to the bit);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
@@ -169,12 +165,12 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp concurrent_crl --algos crl $cc
   tp s5 --algos hcrl --num-seeds 5
   tp s5_concurrent --algos hcrl --num-seeds 5 $cc
-  tp s5_chains --algos hcrl --num-seeds 5 $cc --set seed_chains=True
   # XLA's default command types with WHILE and CONDITIONAL added (a per-program option takes the
   # whole list, not env_profile's "+WHILE" form): the scan of updates and the collect's loops as graphs
   loops=xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL
   tp loops_concurrent --algos hcrl $cc $loops
   tp loops_concurrent_crl --algos crl $cc $loops  # CRL on spring is 5% short of 1.5x JaxGCRL's (§24)
+  tp s5_loops --algos hcrl --num-seeds 5 $cc $loops
   tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True
   tp mjx --algos hcrl --backend mjx
   tp s5_crl --algos crl --num-seeds 5
@@ -207,7 +203,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
     else
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
-        s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;;
+        s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;; noloops) flags+=(--no-graph-loops) ;;
         bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" ;;
         det) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_deterministic_ops=true" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done
