@@ -1599,7 +1599,8 @@ def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, ba
     emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
     is the CPU; off a CPU each of them gets the command buffers' concurrent schedule and their
     loops as graphs, both defaults (and XLA takes both options by name and value), each dropped by
-    its flag, and no options at all with both off. Traced only: jax.jit is replaced by a recorder."""
+    its flag, and no options at all with both off; throughput.py's env-only ceiling gets what a
+    default run's programs get. Traced only: jax.jit is replaced by a recorder."""
     off = (() if concurrent else ("--no-concurrent-kernels",)) + (() if loops else ("--no-graph-loops",))
     args, train, _, _ = nets_and_batch(("--num-seeds", "2", *off))
     gpu = {**(hcrl.CONCURRENT_KERNELS if concurrent else {}), **(hcrl.GRAPH_LOOPS if loops else {})}
@@ -1612,6 +1613,8 @@ def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, ba
     monkeypatch.setattr(hcrl.jax, "jit", lambda f, **kw: seen.append(kw.get("compiler_options", "absent")) or f)
     assert len(hcrl.jitted(train, args, hcrl.run_plan(args))) == len(seen) == 4
     assert seen == [want] * 4
+    if concurrent and loops:  # the env-only ceiling compiles as a default run's programs do
+        assert benchmark("throughput").training_options() == want
 
 
 def test_cpu_options_are_the_older_emitters_exactly_where_xla_has_them(monkeypatch):

@@ -33,10 +33,19 @@ import envs  # noqa: E402
 import hcrl  # noqa: E402
 
 
-def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, env=None):
+def training_options():
+    """The compiler options a default hcrl.py run gives its programs on this backend, so that the
+    env-only ceiling compiles as the training it bounds does (on a GPU: the command buffers'
+    concurrent schedule and loops as graphs; under XLA's defaults the ceiling ran slower than
+    the training's own collect)."""
+    return hcrl.cpu_compiler_options() if jax.default_backend() == "cpu" else hcrl.gpu_compiler_options(hcrl.Args())
+
+
+def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, env=None, options=None):
     """Compile the env-only rollout: the training rollout itself (hcrl.env_step with its
     auto-reset) under uniform random actions, `unroll_length` steps per call. `env`: an already
-    built task (e.g. with other make_env options) instead of make_env(env_name, backend)."""
+    built task (e.g. with other make_env options) instead of make_env(env_name, backend).
+    options: XLA compiler options of the rollout (None: XLA's defaults and XLA_FLAGS)."""
     env = env if env is not None else envs.make_env(env_name, backend=backend)
 
     def rollout(es, key):
@@ -52,9 +61,9 @@ def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_lengt
     es = jax.jit(hcrl.env_reset, static_argnums=(0, 2))(env, jax.random.PRNGKey(0), num_envs)
     # reset and step return the same State structure and dtypes, so one executable serves both
     # (a compiled object refuses other types instead of silently compiling again)
-    roll = jax.jit(rollout).lower(es, jax.random.PRNGKey(1)).compile()
+    roll = jax.jit(rollout).lower(es, jax.random.PRNGKey(1)).compile(**({"compiler_options": options} if options else {}))
     info = {"env": env_name, "backend": env.backend, "num_envs": num_envs, "unroll_length": unroll_length,
-            "compile_s": time.time() - t0}
+            "compile_s": time.time() - t0, "compiler_options": options or {}}
     return info, roll, es
 
 
@@ -71,8 +80,8 @@ def measure_ceiling(info, roll, es, repeats=10):
             "spread": [float(min(times)), float(max(times))]}
 
 
-def env_ceiling(env_name, backend, num_envs, repeats=10):
-    return measure_ceiling(*prepare_ceiling(env_name, backend, num_envs), repeats=repeats)
+def env_ceiling(env_name, backend, num_envs, repeats=10, options=None):
+    return measure_ceiling(*prepare_ceiling(env_name, backend, num_envs, options=options), repeats=repeats)
 
 
 def wait_for_turn(sync_dir, n_workers):
@@ -368,6 +377,9 @@ def main():
                         "xla_gpu_command_buffer_scheduling_mode=CONCURRENT; the update scan is also "
                         "timed without them in the same process, and the outputs compared")
     p.add_argument("--repeats", type=int, default=10, help="timed calls per env-only figure")
+    p.add_argument("--ceiling-xla-defaults", action="store_true",
+                   help="compile the env-only rollout under XLA's defaults (as before 2026-12-24), not "
+                        "with the options a default hcrl.py run gives its programs")
     p.add_argument("--seeds-step", type=int, nargs="*", default=[],
                    help="time one training step per seed count, seeds batched as hcrl.main batches them")
     p.add_argument("--updates-only", nargs="*", default=None, metavar="K=V[,K=V]",
@@ -395,8 +407,9 @@ def main():
         with open(a.out, "w") as f:
             json.dump(result, f, indent=1)
 
+    ceiling_options = None if a.ceiling_xla_defaults else training_options()
     if a.sync_dir:  # a sweep worker: compile everything first, time when it is this worker's turn
-        prepared = [prepare_ceiling(name, a.backend, n) for name in names for n in a.num_envs]
+        prepared = [prepare_ceiling(name, a.backend, n, options=ceiling_options) for name in names for n in a.num_envs]
         lock = wait_for_turn(a.sync_dir, a.workers)
         for p in prepared:
             add("ceiling", measure_ceiling(*p, repeats=a.repeats))
@@ -404,7 +417,7 @@ def main():
     else:
         for name in names if not a.skip_ceiling else []:  # several tasks: --env ant,ant_ball
             for n in a.num_envs:
-                add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats))
+                add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats, options=ceiling_options))
     runs = [(algo, n) for algo in a.algos for n in a.num_envs]
     for algo, n in runs if a.breakdown else []:
         add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics, a.trace,
