@@ -42,7 +42,8 @@
 #                   (default, command buffers for loops, their kernels scheduled concurrently, pruned
 #                   contacts, MJX solver limits; BENCHMARKS
 #                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl;
-#                   BUDGET (default 540) seconds, what is left then skipped
+#                   BUDGET (default 540) seconds, what is left then skipped (its `cmdbuf_concurrent`
+#                   variant is what hcrl.py's programs get by default since --graph-loops)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
