@@ -2006,12 +2006,18 @@ def cpu_compiler_options() -> Optional[Dict[str, Any]]:
     return OLDER_CPU_EMITTERS
 
 
+def compiler_options(args: Args) -> Optional[Dict[str, Any]]:
+    """What every program of a run is compiled with: the older emitters on a CPU, the command
+    buffers' options elsewhere."""
+    return cpu_compiler_options() if jax.default_backend() == "cpu" else gpu_compiler_options(args)
+
+
 def jitted(train: Train, args: Args, plan: Dict[str, int], report=None):
     """init, prefill, one epoch and evaluate, each jitted over the seeds (vmap) inside one
     program per device (shard_map); the state is donated from call to call. report: the
     epoch's progress callback (train_epoch), or None."""
     whole = jax.sharding.PartitionSpec()
-    options = cpu_compiler_options() if jax.default_backend() == "cpu" else gpu_compiler_options(args)
+    options = compiler_options(args)
 
     def parallel(f, in_specs, out_specs, **jit_kw):
         return jax.jit(over_devices(over_seeds(f, args.num_seeds), args.num_devices, in_specs, out_specs),

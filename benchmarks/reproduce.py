@@ -440,15 +440,23 @@ _HCRL_UPDATE = _HCRL_SEED - PHYSICS_S["ant"]
 # five, put the fixed part lower still, so this errs long. CRL the same way: ant_region's five
 # seeds took 288.6 s (an H200, 2026-12-24) against its LHS fit's 432 s. SAC and TD3 keep their
 # LHS fits until a group of theirs is timed under the schedule.
-CONCURRENT_X = 303.0 / (_HCRL_FIXED + 2 * _HCRL_SEED)
 _CRL_FIXED, _CRL_SEED = 237.0, 39.0  # the LHS fit of CRL's groups on ant
-CRL_CONCURRENT_X = 288.6 / (_CRL_FIXED + 5 * _CRL_SEED)
-FIXED_S = {"hcrl": CONCURRENT_X * _HCRL_FIXED, "crl": CRL_CONCURRENT_X * _CRL_FIXED,
+
+
+def concurrent_fit(fixed: float, seed: float, measured_s: float, seeds: int) -> Tuple[float, float]:
+    """An LHS fit's (fixed part, per-seed part on ant), both scaled so that a group of `seeds` seeds
+    takes the `measured_s` it took under the concurrent schedule."""
+    x = measured_s / (fixed + seeds * seed)
+    return x * fixed, x * seed
+
+
+_FITS = {"hcrl": concurrent_fit(_HCRL_FIXED, _HCRL_SEED, 303.0, 2),
+         "crl": concurrent_fit(_CRL_FIXED, _CRL_SEED, 288.6, 5)}
+_SAC_UPDATE = 1.24 * _HCRL_UPDATE
+FIXED_S = {**{a: fixed for a, (fixed, _) in _FITS.items()},
            **dict.fromkeys(("sac", "sac_her", "td3", "td3_her"), _HCRL_FIXED)}
-UPDATE_S = {"hcrl": CONCURRENT_X * _HCRL_SEED - PHYSICS_S["ant"],
-            "crl": CRL_CONCURRENT_X * _CRL_SEED - PHYSICS_S["ant"],
-            "sac": 1.24 * _HCRL_UPDATE, "sac_her": 1.24 * _HCRL_UPDATE, "td3": 0.8 * 1.24 * _HCRL_UPDATE,
-            "td3_her": 0.8 * 1.24 * _HCRL_UPDATE}
+UPDATE_S = {**{a: seed - PHYSICS_S["ant"] for a, (_, seed) in _FITS.items()},
+            **dict.fromkeys(("sac", "sac_her"), _SAC_UPDATE), **dict.fromkeys(("td3", "td3_her"), 0.8 * _SAC_UPDATE)}
 
 
 def estimate_s(row: Row, seeds: int) -> Optional[float]:

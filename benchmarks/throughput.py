@@ -38,7 +38,7 @@ def training_options():
     env-only ceiling compiles as the training it bounds does (on a GPU: the command buffers'
     concurrent schedule and loops as graphs; under XLA's defaults the ceiling ran slower than
     the training's own collect)."""
-    return hcrl.cpu_compiler_options() if jax.default_backend() == "cpu" else hcrl.gpu_compiler_options(hcrl.Args())
+    return hcrl.compiler_options(hcrl.Args())
 
 
 def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, env=None, options=None):
