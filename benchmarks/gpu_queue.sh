@@ -166,9 +166,10 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   tp concurrent_crl --algos crl $cc
   tp s5 --algos hcrl --num-seeds 5
   tp s5_concurrent --algos hcrl --num-seeds 5 $cc
-  # XLA's default command types with WHILE and CONDITIONAL added (a per-program option takes the
-  # whole list, not env_profile's "+WHILE" form): the scan of updates and the collect's loops as graphs
-  loops=xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL
+  # hcrl.GRAPH_LOOPS, XLA's default command types with WHILE and CONDITIONAL added (a per-program
+  # option takes the whole list, not env_profile's "+WHILE" form): the scan of updates and the
+  # collect's loops as graphs
+  loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
   tp loops_concurrent --algos hcrl $cc $loops
   tp loops_concurrent_crl --algos crl $cc $loops  # CRL on spring is 5% short of 1.5x JaxGCRL's (§24)
   tp s5_loops --algos hcrl --num-seeds 5 $cc $loops

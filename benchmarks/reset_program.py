@@ -54,7 +54,8 @@ def emit(line):
             fh.write(json.dumps(line) + "\n")
 
 
-options = hcrl.cpu_compiler_options() if jax.default_backend() == "cpu" else None
+# what a default run compiles its programs with on this backend (the command buffers' options on a GPU)
+options = hcrl.compiler_options(hcrl.Args())
 for task in a.tasks.split(","):
     for init in a.inits.split(","):
         env = envs.make_env(task, backend="mjx")
@@ -64,7 +65,8 @@ for task in a.tasks.split(","):
             raise ValueError(f"--inits: {init!r} is neither brax nor ours")
         key = jax.random.PRNGKey(0)
         row = {"task": task, "init": init, "num_envs": a.num_envs, "platform": jax.default_backend(),
-               "device": jax.devices()[0].device_kind, "jax": jax.__version__}
+               "device": jax.devices()[0].device_kind, "jax": jax.__version__,
+               "compiler_options": options or {}}
         parts = a.parts.split(",")
         if "reset" in parts:
             f = jax.jit(lambda k: jax.vmap(env.reset)(jax.random.split(k, a.num_envs)), compiler_options=options)
