@@ -174,11 +174,13 @@ class Args:
     (xla_gpu_command_buffer_scheduling_mode CONCURRENT) instead of one after another (LHS, XLA's
     default, which --no-concurrent-kernels keeps). The same kernels, so the same numbers (speed
     only: an HCRL update 26% faster on an H100, its outputs bit for bit LHS's). No effect on a CPU"""
-    graph_loops: bool = True
+    graph_loops: Literal["auto", "on", "off"] = "auto"
     """GPU: while loops and conditionals (the update scan, the collect's unroll, a solver's
     iterations) run inside the command buffers too, instead of the host launching each trip's
-    graph (--no-graph-loops keeps XLA's default command types). The same kernels, so the same
-    numbers (speed only: a CRL training step 13% shorter on an H200). No effect on a CPU"""
+    graph (off keeps XLA's default command types). The same kernels, so the same numbers (speed
+    only). auto = on for spring and positional, off for MJX and generalized, whose solvers loop
+    until a tolerance is met: on an H200 a CRL training step of ant on spring took 13% less
+    time with them, a 1M-step HCRL run on MJX trained 4% slower. No effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -231,6 +233,8 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
         raise ValueError("invalid arguments:\n  " + "\n  ".join(errors))
     # "auto" resolved once, here: the physics the env was built with, the family's energy
     args = dataclasses.replace(args, backend=env.backend)
+    if args.graph_loops == "auto":
+        args = dataclasses.replace(args, graph_loops=default_graph_loops(env.backend))
     if args.energy == "auto" and args.algo not in BASELINES:
         args = dataclasses.replace(args, energy=env.energy)
     return args
@@ -1506,7 +1510,7 @@ def resumed_flags(args, ck: Checkpoint) :
     """A resumed run keeps its flags; only RESUME_FLAGS come from the command line, and any
     other flag that differs from the run's is an error naming it (parse_args fills the flags
     left out with the run's own)."""
-    for name, value in ck.manifest["flags"].items():
+    for name, value in saved_flags(ck.manifest["flags"]).items():
         if name not in RESUME_FLAGS and name not in REMOVED_FLAGS and getattr(args, name, None) != value:
             raise ValueError(f"{cli_flag(name)} {getattr(args, name, None)} conflicts with the run's "
                              f"{cli_flag(name)} {value} ({ck.path}): a resumed run keeps its flags; only "
@@ -1987,10 +1991,25 @@ GRAPH_LOOPS = {"xla_gpu_enable_command_buffer":
                "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"}
 
 
+# MJX's solver and the generalized pipeline's (jaxopt's projected gradient) loop until a
+# tolerance is met, so inside a graph each trip is a conditional node that the GPU decides: an MJX
+# ant training step took 4% longer so on an H200, though the update scan in the same program
+# gains from it (generalized: not timed, the same kind of loop). Spring and positional loop a
+# fixed number of times.
+GRAPH_LOOPS_OFF_BY_DEFAULT = ("mjx", "generalized")
+
+
+def default_graph_loops(backend: str) -> str:
+    """What --graph-loops auto means on this physics."""
+    return "off" if backend in GRAPH_LOOPS_OFF_BY_DEFAULT else "on"
+
+
 def gpu_compiler_options(args: Args) -> Optional[Dict[str, Any]]:
     """The command buffers' options that --concurrent-kernels and --graph-loops ask for, or None."""
+    if args.graph_loops == "auto":
+        raise ValueError("--graph-loops auto depends on the physics: validate(args, env) resolves it")
     return {**(CONCURRENT_KERNELS if args.concurrent_kernels else {}),
-            **(GRAPH_LOOPS if args.graph_loops else {})} or None
+            **(GRAPH_LOOPS if args.graph_loops == "on" else {})} or None
 
 
 @functools.cache
@@ -2272,11 +2291,19 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
 # 2026-12-24: --pallas-mlp's fused MLPs were 3.2x slower on an H100; --seed-chains' per-seed
 # chains of kernels made a 5-seed update 2.7x slower on an H200
 REMOVED_FLAGS = {"pallas_mlp": False, "seed_chains": False}
+# flags whose saved values have new names: --graph-loops was on or off (a bool) before auto
+RENAMED_VALUES = {"graph_loops": {True: "on", False: "off"}}
+
+
+def saved_flags(flags: Dict[str, Any]) -> Dict[str, Any]:
+    """A run's saved flags in today's names of their values."""
+    return {k: RENAMED_VALUES[k].get(v, v) if k in RENAMED_VALUES else v for k, v in flags.items()}
 
 
 def args_of_run(flags: Dict[str, Any]) -> Args:
     """Args from a run's saved flags (a checkpoint's manifest, summary.json's config)."""
     known = {f.name for f in dataclasses.fields(Args)}
+    flags = saved_flags(flags)
     bad = [f"{cli_flag(k)} {v}" for k, v in flags.items() if k not in known and (k, v) not in REMOVED_FLAGS.items()]
     if bad:
         raise ValueError(f"the run was saved with flags this hcrl.py does not have: {', '.join(bad)}")

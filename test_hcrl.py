@@ -1593,16 +1593,19 @@ def test_the_runs_clock_starts_where_main_began(tmp_path_factory, before):
 
 
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])
-@pytest.mark.parametrize("concurrent,loops", [(True, True), (False, True), (True, False), (False, False)])
+@pytest.mark.parametrize("concurrent,loops", [(True, "auto"), (False, "on"), (True, "off"), (False, "off")])
 def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend, concurrent, loops):
     """init, prefill, the epoch and evaluate each get cpu_compiler_options() (the older fusion
     emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
     is the CPU; off a CPU each of them gets the command buffers' concurrent schedule and their
-    loops as graphs, both defaults (and XLA takes both options by name and value), each dropped by
-    its flag, and no options at all with both off; throughput.py's env-only ceiling gets what a
-    default run's programs get. Traced only: jax.jit is replaced by a recorder."""
-    off = (() if concurrent else ("--no-concurrent-kernels",)) + (() if loops else ("--no-graph-loops",))
+    loops as graphs, both defaults on the point mass's physics (and XLA takes both options by name
+    and value), each dropped by its flag, and no options at all with both off; throughput.py's
+    env-only ceiling gets what a default run's programs get. Traced only: jax.jit is replaced by
+    a recorder."""
+    off = (() if concurrent else ("--no-concurrent-kernels",)) + ("--graph-loops", loops)
     args, train, _, _ = nets_and_batch(("--num-seeds", "2", *off))
+    assert args.backend == "analytic" and args.graph_loops == ("on" if loops == "auto" else loops)
+    loops = loops != "off"
     gpu = {**(hcrl.CONCURRENT_KERNELS if concurrent else {}), **(hcrl.GRAPH_LOOPS if loops else {})}
     want = hcrl.cpu_compiler_options() if backend == "cpu" else (gpu or None)
     if loops:  # a loop nest joins a graph only with both loop kinds, beside the usual kernels
@@ -1614,7 +1617,29 @@ def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, ba
     assert len(hcrl.jitted(train, args, hcrl.run_plan(args))) == len(seen) == 4
     assert seen == [want] * 4
     if concurrent and loops:  # the env-only ceiling compiles as a default run's programs do
-        assert benchmark("throughput").training_options() == want
+        assert benchmark("throughput").training_options(args.backend) == want
+
+
+@pytest.mark.parametrize("physics", envs.BACKENDS)
+def test_graph_loops_auto_is_off_exactly_where_a_solver_loops_to_a_tolerance(monkeypatch, physics):
+    """validate() resolves --graph-loops auto by the env's physics: off for MJX and generalized
+    (their solvers' while loops stop on a tolerance, so each trip would be a conditional node in
+    the graph: an MJX step was measured slower so), on for spring and positional, and the
+    env-only ceiling of that physics compiles as such a run does; on and off are kept whatever
+    the physics, and compiler options are never asked of an unresolved auto (a GPU's options
+    would then depend on whoever resolved it)."""
+    env = envs.make_env("ant", backend=physics)
+    auto = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics]), env)
+    assert auto.backend == physics and auto.graph_loops == ("off" if physics in ("mjx", "generalized") else "on")
+    assert hcrl.default_graph_loops(physics) == auto.graph_loops
+    monkeypatch.setattr(hcrl.jax, "default_backend", lambda: "gpu")
+    assert benchmark("throughput").training_options(physics) == hcrl.compiler_options(auto)
+    for given in ("on", "off"):
+        args = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics, "--graph-loops", given]), env)
+        assert args.graph_loops == given
+        assert (hcrl.GRAPH_LOOPS.items() <= (hcrl.gpu_compiler_options(args) or {}).items()) == (given == "on")
+    with pytest.raises(ValueError, match="--graph-loops auto"):
+        hcrl.gpu_compiler_options(dataclasses.replace(auto, graph_loops="auto"))
 
 
 def test_cpu_options_are_the_older_emitters_exactly_where_xla_has_them(monkeypatch):
@@ -2111,6 +2136,25 @@ def test_a_run_saved_with_a_removed_flag_resumes_only_at_its_harmless_value(stra
             hcrl.parse_args(saved_with(**{**removed, **extra}))
     config = json.load(open(run_dir / "summary.json"))["config"]
     assert hcrl.args_of_run({**config, **removed}) == hcrl.args_of_run(config) == hcrl.Args(**config)
+
+
+def test_a_run_saved_with_graph_loops_as_a_bool_resumes_as_on_or_off(straight, tmp_path):
+    """--graph-loops was a bool before auto: a checkpoint saved with true or false resumes as on
+    or off (the flags pass, so the plan refuses this complete run), and conflicts, naming the
+    flag, with the other value given on the command line; summary.json's config is read the same way."""
+    run_dir = shutil.copytree(straight("hcrl")[0]["run_dir"], tmp_path / "run")
+    path = hcrl.newest_checkpoint(str(run_dir))
+    ck = hcrl.read_checkpoint(path)
+    assert ck.manifest["flags"]["graph_loops"] == "auto"  # saved as given, resolved by each start
+    for saved, name, other in [(True, "on", "off"), (False, "off", "on")]:
+        manifest = dict(ck.manifest, flags={**ck.manifest["flags"], "graph_loops": saved})
+        hcrl.write_checkpoint(path, ck.leaves, json.dumps(manifest))
+        assert hcrl.parse_args(["--resume", str(run_dir)]).graph_loops == name
+        with pytest.raises(ValueError, match="pass a larger --total-env-steps to extend it"):
+            hcrl.main(hcrl.parse_args(["--resume", str(run_dir)]))
+        with pytest.raises(ValueError, match=f"--graph-loops {other} conflicts with the run's --graph-loops {name}"):
+            hcrl.main(hcrl.parse_args(["--resume", str(run_dir), "--graph-loops", other]))
+        assert hcrl.args_of_run({"graph_loops": saved}) == hcrl.Args(graph_loops=name)
 
 
 @pytest.mark.parametrize("argv,need", [(["--max-replay-size", "10000000000"], "the replay buffer needs 1.4 TB"),

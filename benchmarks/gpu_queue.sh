@@ -73,23 +73,21 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (#21's levers and bounds are measured, BENCHMARKS §25a-§28; --graph-loops is
-#                   the default since, untimed in a whole run): first STAGE=side_by_side LIMIT=150
-#                   SBS="anchor:spring crl:spring hcrl:spring crl:spring:noloops hcrl:spring:s5"
-#                   (carry .whl, .anchor; about 330 s), then LIMIT=200 SBS="anchor:mjx crl:mjx hcrl:mjx
-#                   hcrl:mjx:noloops" (about 430 s): #21's side by side under today's defaults, and
-#                   what the loops do to a whole run and to an MJX step; then #20's second task,
-#                   ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545 (CRL's 5 seeds fit one call,
-#                   HCRL's 3+2; --calls 2 then --calls 1 on one warm machine); then the rest of
-#                   update_bound (UB_ONLY="concurrent s5_loops s5_matmul mjx" on an H200, for a
-#                   same-card one-seed baseline) and the reproduction. Machines were taken back
-#                   360-450 s into a call on 2026-12-24, twice, so calls stay under about 450 s
+#                   Next (#21's side by side under --graph-loops ran, BENCHMARKS §29, and closed it):
+#                   #20's second task, ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545 (CRL's
+#                   5 seeds fit one call, HCRL's 3+2; --calls 2 then --calls 1 on one warm machine);
+#                   then the rest of the reproduction, and, for a short remainder of a session,
+#                   UB_ONLY="s5_matmul" STAGE=update_bound (the energy as one product at 5 seeds,
+#                   §26's untried lever; it changes rounding, so a learning row would follow).
+#                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
+#                   stay under about 450 s
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
 #                   .trees/NAME with its COMMIT file, carried), one run per item of SBS (default
-#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:noloops][:det][:sN] (N seeds;
-#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels; noloops: --no-graph-loops;
+#                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:noloops][:loops][:det][:sN] (N seeds;
+#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels; noloops: --graph-loops off;
+#                   loops: --graph-loops on, where auto leaves them off (MJX);
 #                   det: XLA's deterministic GPU ops, so that two runs of one seed agree to the bit);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
 # LIMIT (seconds per run, default 560) bounds each run inside the call's 600 s.
@@ -205,7 +203,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
     else
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
-        s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;; noloops) flags+=(--no-graph-loops) ;;
+        s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;; noloops) flags+=(--graph-loops off) ;; loops) flags+=(--graph-loops on) ;;
         bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" ;;
         det) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_deterministic_ops=true" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done

@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
 import hcrl  # noqa: E402
+from throughput import training_options  # noqa: E402
 
 
 def instructions(compiled) -> int:
@@ -54,8 +55,8 @@ def emit(line):
             fh.write(json.dumps(line) + "\n")
 
 
-# what a default run compiles its programs with on this backend (the command buffers' options on a GPU)
-options = hcrl.compiler_options(hcrl.Args())
+# what a default MJX run compiles its programs with on this backend (the command buffers' options on a GPU)
+options = training_options("mjx")
 for task in a.tasks.split(","):
     for init in a.inits.split(","):
         env = envs.make_env(task, backend="mjx")

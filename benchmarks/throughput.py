@@ -33,12 +33,12 @@ import envs  # noqa: E402
 import hcrl  # noqa: E402
 
 
-def training_options():
-    """The compiler options a default hcrl.py run gives its programs on this backend, so that the
-    env-only ceiling compiles as the training it bounds does (on a GPU: the command buffers'
-    concurrent schedule and loops as graphs; under XLA's defaults the ceiling ran slower than
-    the training's own collect)."""
-    return hcrl.compiler_options(hcrl.Args())
+def training_options(physics):
+    """The compiler options a default hcrl.py run on this physics gives its programs on this
+    backend, so that the env-only ceiling compiles as the training it bounds does (on a GPU: the
+    command buffers' concurrent schedule, and loops as graphs where --graph-loops auto puts them;
+    under XLA's defaults the ceiling ran slower than the training's own collect)."""
+    return hcrl.compiler_options(hcrl.Args(backend=physics, graph_loops=hcrl.default_graph_loops(physics)))
 
 
 def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, env=None, options=None):
@@ -80,8 +80,6 @@ def measure_ceiling(info, roll, es, repeats=10):
             "spread": [float(min(times)), float(max(times))]}
 
 
-def env_ceiling(env_name, backend, num_envs, repeats=10, options=None):
-    return measure_ceiling(*prepare_ceiling(env_name, backend, num_envs, options=options), repeats=repeats)
 
 
 def wait_for_turn(sync_dir, n_workers):
@@ -407,9 +405,15 @@ def main():
         with open(a.out, "w") as f:
             json.dump(result, f, indent=1)
 
-    ceiling_options = None if a.ceiling_xla_defaults else training_options()
+    def ceiling(name, n):
+        """The compiled env-only rollout of one task at n envs, with a training run's options
+        on its physics (or XLA's defaults)."""
+        env = envs.make_env(name, backend=a.backend)
+        options = None if a.ceiling_xla_defaults else training_options(env.backend)
+        return prepare_ceiling(name, env.backend, n, env=env, options=options)
+
     if a.sync_dir:  # a sweep worker: compile everything first, time when it is this worker's turn
-        prepared = [prepare_ceiling(name, a.backend, n, options=ceiling_options) for name in names for n in a.num_envs]
+        prepared = [ceiling(name, n) for name in names for n in a.num_envs]
         lock = wait_for_turn(a.sync_dir, a.workers)
         for p in prepared:
             add("ceiling", measure_ceiling(*p, repeats=a.repeats))
@@ -417,7 +421,7 @@ def main():
     else:
         for name in names if not a.skip_ceiling else []:  # several tasks: --env ant,ant_ball
             for n in a.num_envs:
-                add("ceiling", env_ceiling(name, a.backend, n, repeats=a.repeats, options=ceiling_options))
+                add("ceiling", measure_ceiling(*ceiling(name, n), repeats=a.repeats))
     runs = [(algo, n) for algo in a.algos for n in a.num_envs]
     for algo, n in runs if a.breakdown else []:
         add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics, a.trace,
