@@ -1634,10 +1634,10 @@ def test_graph_loops_auto_is_off_exactly_where_a_solver_loops_to_a_tolerance(mon
     assert hcrl.default_graph_loops(physics) == auto.graph_loops
     monkeypatch.setattr(hcrl.jax, "default_backend", lambda: "gpu")
     assert benchmark("throughput").training_options(physics) == hcrl.compiler_options(auto)
-    for given in ("on", "off"):
-        args = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics, "--graph-loops", given]), env)
-        assert args.graph_loops == given
-        assert (hcrl.GRAPH_LOOPS.items() <= (hcrl.gpu_compiler_options(args) or {}).items()) == (given == "on")
+    for chosen in ("on", "off"):
+        args = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics, "--graph-loops", chosen]), env)
+        assert args.graph_loops == chosen
+        assert (hcrl.GRAPH_LOOPS.items() <= (hcrl.gpu_compiler_options(args) or {}).items()) == (chosen == "on")
     with pytest.raises(ValueError, match="--graph-loops auto"):
         hcrl.gpu_compiler_options(dataclasses.replace(auto, graph_loops="auto"))
 

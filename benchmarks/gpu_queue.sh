@@ -42,8 +42,10 @@
 #                   (default, command buffers for loops, their kernels scheduled concurrently, pruned
 #                   contacts, MJX solver limits; BENCHMARKS
 #                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl;
-#                   BUDGET (default 540) seconds, what is left then skipped (its `cmdbuf_concurrent`
-#                   variant is what hcrl.py's programs get by default since --graph-loops)
+#                   BUDGET (default 540) seconds, what is left then skipped; VARIANTS picks some of
+#                   them (env_profile.py's --variants, TASK@VARIANT for one task). hcrl.py's programs
+#                   get its `concurrent` variant by default on MJX and generalized, `cmdbuf_concurrent`
+#                   on spring and positional (--graph-loops auto)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -74,6 +76,8 @@
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
 #                   Next (#21's side by side under --graph-loops ran, BENCHMARKS §29, and closed it):
+#                   #18's table of §14d, STAGE=env_profile BUDGET=400 (one call, never run yet; the
+#                   variants it has no time for are skipped, and VARIANTS=... runs them in another); then
 #                   #20's second task, ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545 (CRL's
 #                   5 seeds fit one call, HCRL's 3+2; --calls 2 then --calls 1 on one warm machine);
 #                   then the rest of the reproduction, and, for a short remainder of a session,
@@ -182,7 +186,7 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
     --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
-    "default,cmdbuf,cmdbuf_min1,concurrent,cmdbuf_concurrent,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3" \
+    "${VARIANTS:-default,cmdbuf,cmdbuf_min1,concurrent,cmdbuf_concurrent,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3}" \
     2>&1 | grep -v "^$" ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
