@@ -178,9 +178,9 @@ class Args:
     """GPU: while loops and conditionals (the update scan, the collect's unroll, a solver's
     iterations) run inside the command buffers too, instead of the host launching each trip's
     graph (off keeps XLA's default command types). The same kernels, so the same numbers (speed
-    only). auto = on for spring and positional, off for MJX and generalized, whose solvers loop
-    until a tolerance is met: on an H200 a CRL training step of ant on spring took 13% less
-    time with them, a 1M-step HCRL run on MJX trained 4% slower. No effect on a CPU"""
+    only). auto = off for MJX, whose solver loops until a tolerance is met, on for the rest:
+    on an H200 a CRL training step of ant on spring took 13% less time with them, a 1M-step
+    HCRL run on MJX trained 4% slower. No effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -1991,12 +1991,11 @@ GRAPH_LOOPS = {"xla_gpu_enable_command_buffer":
                "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"}
 
 
-# MJX's solver and the generalized pipeline's (jaxopt's projected gradient) loop until a
-# tolerance is met, so inside a graph each trip is a conditional node that the GPU decides: an MJX
-# ant training step took 4% longer so on an H200, though the update scan in the same program
-# gains from it (generalized: not timed, the same kind of loop). Spring and positional loop a
-# fixed number of times.
-GRAPH_LOOPS_OFF_BY_DEFAULT = ("mjx", "generalized")
+# MJX's solver loops until a tolerance is met, so inside a graph each trip is a conditional node
+# that the GPU decides: an MJX ant training step took 4% longer so on an H200, though the update
+# scan in the same program gains from it. brax's pipelines loop a fixed number of times (the
+# generalized one's solver too: jaxopt runs it as a scan of all its iterations, masked once done).
+GRAPH_LOOPS_OFF_BY_DEFAULT = ("mjx",)
 
 
 def default_graph_loops(backend: str) -> str:

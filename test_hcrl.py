@@ -1622,15 +1622,15 @@ def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, ba
 
 @pytest.mark.parametrize("physics", envs.BACKENDS)
 def test_graph_loops_auto_is_off_exactly_where_a_solver_loops_to_a_tolerance(monkeypatch, physics):
-    """validate() resolves --graph-loops auto by the env's physics: off for MJX and generalized
-    (their solvers' while loops stop on a tolerance, so each trip would be a conditional node in
-    the graph: an MJX step was measured slower so), on for spring and positional, and the
+    """validate() resolves --graph-loops auto by the env's physics: off for MJX (its solver's
+    while loop stops on a tolerance, so each trip would be a conditional node in the graph: an
+    MJX step was measured slower so), on for brax's pipelines (loops of fixed trip counts), and the
     env-only ceiling of that physics compiles as such a run does; on and off are kept whatever
     the physics, and compiler options are never asked of an unresolved auto (a GPU's options
     would then depend on whoever resolved it)."""
     env = envs.make_env("ant", backend=physics)
     auto = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics]), env)
-    assert auto.backend == physics and auto.graph_loops == ("off" if physics in ("mjx", "generalized") else "on")
+    assert auto.backend == physics and auto.graph_loops == ("off" if physics == "mjx" else "on")
     assert hcrl.default_graph_loops(physics) == auto.graph_loops
     monkeypatch.setattr(hcrl.jax, "default_backend", lambda: "gpu")
     assert benchmark("throughput").training_options(physics) == hcrl.compiler_options(auto)

@@ -44,8 +44,8 @@
 #                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl;
 #                   BUDGET (default 540) seconds, what is left then skipped; VARIANTS picks some of
 #                   them (env_profile.py's --variants, TASK@VARIANT for one task). hcrl.py's programs
-#                   get its `concurrent` variant by default on MJX and generalized, `cmdbuf_concurrent`
-#                   on spring and positional (--graph-loops auto)
+#                   get its `concurrent` variant by default on MJX, `cmdbuf_concurrent` on brax's
+#                   pipelines, generalized included (--graph-loops auto)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
