@@ -2290,7 +2290,7 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
 # 2026-12-24: --pallas-mlp's fused MLPs were 3.2x slower on an H100; --seed-chains' per-seed
 # chains of kernels made a 5-seed update 2.7x slower on an H200
 REMOVED_FLAGS = {"pallas_mlp": False, "seed_chains": False}
-# flags whose saved values have new names: --graph-loops was on or off (a bool) before auto
+# older runs' saved values in today's names: a --graph-loops saved as a bool means on or off
 RENAMED_VALUES = {"graph_loops": {True: "on", False: "off"}}
 
 
