@@ -231,7 +231,8 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     errors += baseline_errors(args) + shape_errors(args) + run_errors(args) + task_errors(args, env)
     if errors:
         raise ValueError("invalid arguments:\n  " + "\n  ".join(errors))
-    # "auto" resolved once, here: the physics the env was built with, the family's energy
+    # "auto" resolved once, here: the physics the env was built with, loops as graphs on it, the
+    # family's energy
     args = dataclasses.replace(args, backend=env.backend)
     if args.graph_loops == "auto":
         args = dataclasses.replace(args, graph_loops=default_graph_loops(env.backend))

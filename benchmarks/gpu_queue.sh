@@ -83,9 +83,7 @@
 #                   variants it has no time for are skipped, and VARIANTS=... runs them in another); then
 #                   #20's second task, ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545 (CRL's
 #                   5 seeds fit one call, HCRL's 3+2; --calls 2 then --calls 1 on one warm machine);
-#                   then the rest of the reproduction, and, for a short remainder of a session,
-#                   UB_ONLY="s5_matmul" STAGE=update_bound (the energy as one product at 5 seeds,
-#                   §26's untried lever; it changes rounding, so a learning row would follow).
+#                   then the rest of the reproduction.
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
 #                   stay under about 450 s
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's

@@ -80,8 +80,6 @@ def measure_ceiling(info, roll, es, repeats=10):
             "spread": [float(min(times)), float(max(times))]}
 
 
-
-
 def wait_for_turn(sync_dir, n_workers):
     """Sweep workers compile in parallel, then wait here until all n_workers have compiled, and
     then time one at a time under a file lock: the GPU (and the host thread that launches its
