@@ -2112,11 +2112,10 @@ def test_resume_keeps_the_runs_flags_and_names_a_conflicting_one(straight):
     assert folder_bytes(run_dir) == before
 
 
-def test_a_run_saved_with_a_removed_flag_resumes_only_at_its_harmless_value(straight, tmp_path):
-    """A checkpoint written before a flag was removed (hcrl.REMOVED_FLAGS) resumes where it holds
-    the value that means what the run means now (the plan then refuses this complete run, so the
-    flags passed), and is refused, naming the flag, where it holds another value; a flag that was
-    never known is refused too. summary.json's config is read the same way."""
+def saved_by_an_older_hcrl(straight, tmp_path):
+    """A copy of a complete straight run, its checkpoint's manifest, and saved_with(**flags): the
+    checkpoint rewritten as if the run had been saved with those flag values, returning the argv
+    that resumes it."""
     run_dir = shutil.copytree(straight("hcrl")[0]["run_dir"], tmp_path / "run")
     path = hcrl.newest_checkpoint(str(run_dir))
     ck = hcrl.read_checkpoint(path)
@@ -2125,7 +2124,15 @@ def test_a_run_saved_with_a_removed_flag_resumes_only_at_its_harmless_value(stra
         manifest = dict(ck.manifest, flags={**ck.manifest["flags"], **extra})
         hcrl.write_checkpoint(path, ck.leaves, json.dumps(manifest))
         return ["--resume", str(run_dir)]
+    return run_dir, ck.manifest, saved_with
 
+
+def test_a_run_saved_with_a_removed_flag_resumes_only_at_its_harmless_value(straight, tmp_path):
+    """A checkpoint written before a flag was removed (hcrl.REMOVED_FLAGS) resumes where it holds
+    the value that means what the run means now (the plan then refuses this complete run, so the
+    flags passed), and is refused, naming the flag, where it holds another value; a flag that was
+    never known is refused too. summary.json's config is read the same way."""
+    run_dir, _, saved_with = saved_by_an_older_hcrl(straight, tmp_path)
     removed = {"pallas_mlp": False, "seed_chains": False}
     assert hcrl.REMOVED_FLAGS == removed
     with pytest.raises(ValueError, match="pass a larger --total-env-steps to extend it"):
@@ -2142,18 +2149,15 @@ def test_a_run_saved_with_graph_loops_as_a_bool_resumes_as_on_or_off(straight, t
     """--graph-loops was a bool before auto: a checkpoint saved with true or false resumes as on
     or off (the flags pass, so the plan refuses this complete run), and conflicts, naming the
     flag, with the other value given on the command line; summary.json's config is read the same way."""
-    run_dir = shutil.copytree(straight("hcrl")[0]["run_dir"], tmp_path / "run")
-    path = hcrl.newest_checkpoint(str(run_dir))
-    ck = hcrl.read_checkpoint(path)
-    assert ck.manifest["flags"]["graph_loops"] == "auto"  # saved as given, resolved by each start
+    _, manifest, saved_with = saved_by_an_older_hcrl(straight, tmp_path)
+    assert manifest["flags"]["graph_loops"] == "auto"  # saved as given, resolved by each start
     for saved, name, other in [(True, "on", "off"), (False, "off", "on")]:
-        manifest = dict(ck.manifest, flags={**ck.manifest["flags"], "graph_loops": saved})
-        hcrl.write_checkpoint(path, ck.leaves, json.dumps(manifest))
-        assert hcrl.parse_args(["--resume", str(run_dir)]).graph_loops == name
+        resume = saved_with(graph_loops=saved)
+        assert hcrl.parse_args(resume).graph_loops == name
         with pytest.raises(ValueError, match="pass a larger --total-env-steps to extend it"):
-            hcrl.main(hcrl.parse_args(["--resume", str(run_dir)]))
+            hcrl.main(hcrl.parse_args(resume))
         with pytest.raises(ValueError, match=f"--graph-loops {other} conflicts with the run's --graph-loops {name}"):
-            hcrl.main(hcrl.parse_args(["--resume", str(run_dir), "--graph-loops", other]))
+            hcrl.main(hcrl.parse_args([*resume, "--graph-loops", other]))
         assert hcrl.args_of_run({"graph_loops": saved}) == hcrl.Args(graph_loops=name)
 
 
