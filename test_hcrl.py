@@ -1277,6 +1277,32 @@ def test_env_profile_probe_steps_as_the_task(backend):
         np.testing.assert_allclose(np.asarray(obs), np.asarray(plain), rtol=0, atol=1e-6)
 
 
+def test_env_profile_push_actions_bring_the_tip_to_the_object():
+    """The profile's "push" probe (closed loop, for contact-rich pusher states): from 8 reset
+    states, noise-free, its actions lie in [-1, 1], and the tip's distance to the object falls
+    at every one of 8 steps, by at least 0.03 in all; a task without tip and object refuses it."""
+    if not os.environ.get("HCRL_ALL_ENVS"):
+        pytest.skip("heavy (a pusher compile with a Jacobian inside the rollout): set HCRL_ALL_ENVS=1")
+    push_action = benchmark("env_profile").push_action
+    env = envs.make_env("pusher_easy", backend="generalized")
+    quiet = jnp.zeros(env.action_size)
+
+    def rollout(keys):
+        def one(s, _):
+            a = jax.vmap(lambda st: push_action(env, st, quiet))(s)
+            s = jax.vmap(env.step)(s, a)
+            return s, (s.obs, a)
+        s = jax.vmap(env.reset)(keys)
+        return s.obs, jax.lax.scan(one, s, None, length=8)[1]
+    obs0, (obs, actions) = jax.jit(rollout)(jax.random.split(jax.random.PRNGKey(3), 8))
+    obs = np.concatenate([np.asarray(obs0)[None], np.asarray(obs)])
+    gap = np.linalg.norm(obs[..., 7:10] - obs[..., 10:13], axis=-1)  # tip to object CoM, (9, 8)
+    assert np.abs(np.asarray(actions)).max() <= 1.0
+    assert np.diff(gap, axis=0).max() < 0 and (gap[0] - gap[-1]).min() > 0.03, gap
+    with pytest.raises(ValueError, match="not a pusher task"):
+        push_action(envs.make_env("reacher"), None, quiet)
+
+
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 2**16), shape=st.sampled_from([(41, 1, 1), (60, 2, 7), (120, 4, 9)]))
 def test_env_profile_bangbang_actions_are_full_strokes_that_switch(seed, shape):

@@ -11,7 +11,8 @@ One JSON line per task, backend and variant (printed, and appended to --out):
   checked against both: a touch in the drawn configurations (within the joint limits) is an
   error; one in the rollout, whose joints can pass their soft limits, is reported.
 - solver: its settings, and over a rollout of --steps env steps from fixed reset keys under
-  fixed pseudo-random actions (--actions: uniform, or bangbang full-force strokes), the
+  fixed pseudo-random actions (--actions: uniform, or bangbang full-force strokes; or push, a
+  closed-loop pusher that strikes the object, for contact-rich states), the
   iterations it used per substep (MJX: its solver loop's trips, counted; brax generalized: the
   iterations its projected-gradient solve needs, rerun beside the step) and the contacts active
   per substep.
@@ -413,32 +414,55 @@ def _generalized_solve(env, ps, act):
 
 
 @contextlib.contextmanager
-def counted_while_loops(trips: List):
+def counted_while_loops(trips: List, line_search: List | None = None):
     """While tracing inside this block, every jax.lax.while_loop also counts its iterations and
     appends the count (a value of the same trace) to `trips`. The counter rides in the carry
     beside the loop's own state and no value of the loop reads it, so the loop computes what it
     computes without it. Under vmap an env's count stops when its own condition turns false.
-    (MJX's solver keeps its iteration count in its loop state and does not return it.)"""
+    (MJX's solver keeps its iteration count in its loop state and does not return it.)
+
+    With `line_search`, each loop also appends the most line-search steps any of its trips took:
+    MJX's line search is a scan of opt.ls_iterations steps, each a cond that does nothing once
+    the search is done, and its context counts the steps taken (`ls_iter`), which the solver
+    drops; the scan is wrapped to read that count, again without changing what it computes."""
     import jax
     import jax.numpy as jnp
+    from mujoco.mjx._src import solver as mjx_solver
 
-    plain = jax.lax.while_loop
+    plain, plain_scan = jax.lax.while_loop, mjx_solver._while_loop_scan
+    searched = []  # ls_iter of each line search traced in the loop body being traced
 
-    def while_loop(cond_fun, body_fun, init_val):
-        out, n = plain(lambda c: cond_fun(c[0]), lambda c: (body_fun(c[0]), c[1] + 1),
-                       (init_val, jnp.zeros((), jnp.int32)))
-        trips.append(n)
+    def scan(cond_fun, body_fun, init_val, max_iter):
+        out = plain_scan(cond_fun, body_fun, init_val, max_iter)
+        searched.append(out.ls_iter)
         return out
 
-    jax.lax.while_loop = while_loop
+    def while_loop(cond_fun, body_fun, init_val):
+        def body(c):
+            val, n, most = c
+            searched.clear()
+            val = body_fun(val)
+            for k in searched:
+                most = jnp.maximum(most, k)
+            return val, n + 1, most
+
+        zero = jnp.zeros((), jnp.int32)
+        out, n, most = plain(lambda c: cond_fun(c[0]), body, (init_val, zero, zero))
+        trips.append(n)
+        if line_search is not None:
+            line_search.append(most)
+        return out
+
+    jax.lax.while_loop, mjx_solver._while_loop_scan = while_loop, scan
     try:
         yield trips
     finally:
-        jax.lax.while_loop = plain
+        jax.lax.while_loop, mjx_solver._while_loop_scan = plain, plain_scan
 
 
-def _substep_stats(env, ps, nxt, act, trips):
-    """Solver iterations and contacts of one substep (ps -> nxt), for one env."""
+def _substep_stats(env, ps, nxt, act, trips, line_search):
+    """Solver iterations (MJX: and the most line-search steps of one iteration) and contacts of
+    one substep (ps -> nxt), for one env."""
     import jax.numpy as jnp
     from brax import contact as brax_contact
 
@@ -448,9 +472,10 @@ def _substep_stats(env, ps, nxt, act, trips):
         if len(trips) > 1:
             raise RuntimeError(f"{env.name}: {len(trips)} data-dependent loops in one MJX step, expected the solver's alone")
         iters = trips[0] if trips else jnp.ones((), jnp.int32)
+        searched = line_search[0] if line_search else -jnp.ones((), jnp.int32)  # -1: not counted
         c = nxt._impl.contact
         active = c.dist < c.includemargin  # MJX makes a contact's constraint active below its margin
-        return {"solver_iterations": iters, "active": active, "dist": c.dist,
+        return {"solver_iterations": iters, "line_search_steps": searched, "active": active, "dist": c.dist,
                 "geom1": c.geom1, "geom2": c.geom2, "force_error": jnp.zeros(())}
     # brax generalized masks each contact row with dist < 0 (no margin); the contacts of
     # nxt.x enter the next substep's solve
@@ -460,7 +485,8 @@ def _substep_stats(env, ps, nxt, act, trips):
         dist, geom1, geom2 = jnp.zeros((0,)), jnp.zeros((0,), jnp.int32), jnp.zeros((0,), jnp.int32)
     else:
         dist, geom1, geom2 = c.dist, c.geom1, c.geom2
-    return {"solver_iterations": iters, "active": dist < 0, "dist": dist, "geom1": geom1, "geom2": geom2,
+    return {"solver_iterations": iters, "line_search_steps": -jnp.ones((), jnp.int32),  # maxls, fixed
+            "active": dist < 0, "dist": dist, "geom1": geom1, "geom2": geom2,
             "force_error": jnp.max(jnp.abs(qf - nxt.qf_constraint))}
 
 
@@ -476,9 +502,10 @@ def traced_step(env, state, action):
     def pipeline_step(ps, act):
         def substep(ps, _):
             # MJX's solver loop is counted; brax generalized's loops have fixed trip counts
-            with counted_while_loops([]) if env.backend == "mjx" else contextlib.nullcontext([]) as trips:
+            line_search = []
+            with counted_while_loops([], line_search) if env.backend == "mjx" else contextlib.nullcontext([]) as trips:
                 nxt = env._pipeline.step(env.sys, ps, act, env._debug)
-            return nxt, _substep_stats(env, ps, nxt, act, trips)
+            return nxt, _substep_stats(env, ps, nxt, act, trips, line_search)
         ps, stats = jax.lax.scan(substep, ps, None, env._n_frames)
         sink.append(stats)  # a value of this same trace, returned below
         return ps
@@ -497,7 +524,8 @@ def probe_actions(kind: str, steps: int, num_envs: int, action_size: int, seed: 
     """Fixed actions (steps, N, action_size): "uniform", U(-1, 1) drawn anew every step; or
     "bangbang", every actuator at -1 or +1, switching with its own period of 4-40 steps and its
     own phase: sustained full-force strokes, the harder motion a trained policy makes (gaits,
-    impacts) that uniform noise, averaging out over steps, does not reach."""
+    impacts) that uniform noise, averaging out over steps, does not reach; or "push", the noise
+    that `push_action` adds to its closed-loop torques."""
     import jax
     import jax.numpy as jnp
 
@@ -510,7 +538,34 @@ def probe_actions(kind: str, steps: int, num_envs: int, action_size: int, seed: 
         phase = jax.random.uniform(k_f, (num_envs, action_size), maxval=2 * jnp.pi)
         t = jnp.arange(steps, dtype=jnp.float32)[:, None, None]
         return jnp.where(jnp.sin(2 * jnp.pi * t / period + phase) >= 0, 1.0, -1.0)
-    raise ValueError(f"--actions {kind!r}: uniform or bangbang")
+    if kind == "push":  # the closed-loop part is push_action; this is its noise
+        return jax.random.uniform(k, (steps, num_envs, action_size), minval=-PUSH_NOISE, maxval=PUSH_NOISE)
+    raise ValueError(f"--actions {kind!r}: uniform, bangbang or push")
+
+
+# "push": joint torques that pull the pusher's tip onto the object's CoM (Jacobian transpose,
+# velocity damped, clipped to the action range) plus uniform noise. The tip cannot reach the
+# CoM without the wrist's capsules striking the object, so the rollout is the contact-rich
+# motion a trained pushing policy makes and fixed actions never reach (none touch the object).
+PUSH_GAIN, PUSH_DAMPING, PUSH_NOISE = 20.0, 0.5, 0.3
+
+
+def push_action(env, state, noise):
+    """One env's "push" action (see PUSH_GAIN) for a pusher task (`_tip`, `_objects`)."""
+    import jax
+    import jax.numpy as jnp
+
+    if not (hasattr(env, "_tip") and hasattr(env, "_objects")):
+        raise ValueError(f"--actions push: {env.name} is not a pusher task (no tip and object)")
+    ps = state.pipeline_state
+    n = env.action_size
+
+    def tip(q_arm):
+        return env._com(env.pipeline_init(ps.q.at[:n].set(q_arm), ps.qd), env._tip)
+
+    error = env._com(ps, env._objects[0]) - tip(ps.q[:n])
+    jac = jax.jacfwd(tip)(ps.q[:n])  # (3, n): the tip's motion per arm joint
+    return jnp.clip(PUSH_GAIN * jac.T @ error - PUSH_DAMPING * ps.qd[:n] + noise, -1.0, 1.0)
 
 
 def probe_program(env, num_envs: int, steps: int, seed: int = 0, actions_kind: str = "uniform"):
@@ -527,9 +582,12 @@ def probe_program(env, num_envs: int, steps: int, seed: int = 0, actions_kind: s
         q0 = state.pipeline_state.q
 
         def one(state, a):
+            if actions_kind == "push":  # closed loop: a is the noise added to the state's torques
+                a = jax.vmap(lambda st, noise: push_action(env, st, noise))(state, a)
             new, s = jax.vmap(lambda st, ac: traced_step(env, st, ac))(state, a)  # s: (N, n_frames, ...)
             # per env and substep: iterations and active contacts; per contact slot: reduced over envs
-            out = {"solver_iterations": s["solver_iterations"], "active": s["active"].sum(axis=-1),
+            out = {"solver_iterations": s["solver_iterations"], "line_search_steps": s["line_search_steps"],
+                   "active": s["active"].sum(axis=-1),
                    "dist_min": s["dist"].min(axis=0), "active_slots": s["active"].sum(axis=0),
                    "geom1": s["geom1"][0, 0], "geom2": s["geom2"][0, 0], "force_error": s["force_error"].max()}
             return new, (new.obs, out)
@@ -604,6 +662,13 @@ def worker(spec: Dict) -> None:
         "batch_max_per_substep": _summary(it.max(axis=1)),
         "hit_limit_fraction": float((it >= row["solver"]["iterations"]).mean()),
         "histogram": {int(k): int(v) for k, v in zip(*np.unique(it, return_counts=True))}}
+    ls = stats["line_search_steps"]  # (steps, N, n_frames): the most of any solver iteration; -1: not counted
+    if (ls >= 0).all():
+        # each env's line search stops when done, but under vmap every step of the scan runs
+        row["line_search_used"] = {
+            "per_substep": _summary(ls), "batch_max_per_substep": _summary(ls.max(axis=1)),
+            "hit_limit_fraction": float((ls >= row["solver"]["ls_iterations"]).mean()),
+            "histogram": {int(k): int(v) for k, v in zip(*np.unique(ls, return_counts=True))}}
     if backend == "generalized":
         row["solver_used"]["note"] = ("iterations the solve needs to reach its tolerance; the compiled loop runs "
                                       "its fixed maximum whatever they are (a scan whose steps are selects under vmap)")
@@ -752,8 +817,8 @@ def main():
                    help=f"comma list of {', '.join(VARIANTS)}, set:FIELD=VALUE;...; TASK@VARIANT: for that task only")
     p.add_argument("--check-same", action="store_true",
                    help="only the probe rollout of each variant, compared with the default's")
-    p.add_argument("--actions", default="uniform", choices=("uniform", "bangbang"),
-                   help="the probe rollout's fixed actions (probe_actions); the timed unrolls draw uniform ones")
+    p.add_argument("--actions", default="uniform", choices=("uniform", "bangbang", "push"),
+                   help="the probe rollout's actions (probe_actions; push: push_action); the timed unrolls draw uniform ones")
     p.add_argument("--repeats", type=int, default=5, help="timed unrolls (median)")
     p.add_argument("--reach-samples", type=int, default=2000, help="configurations drawn per model for the pair distances")
     p.add_argument("--parallel", type=int, default=0, help="workers compiling at once (0: all on a GPU, 1 elsewhere)")
@@ -868,7 +933,7 @@ def main():
 
 
 def print_table(rows):
-    print(f"\n{'task':<15}{'backend':<12}{'variant':<30}{'substeps':>9}{'iters/sub':>10}{'contacts':>9}"
+    print(f"\n{'task':<15}{'backend':<12}{'variant':<30}{'substeps':>9}{'iters/sub':>10}{'ls max':>7}{'contacts':>9}"
           f"{'kernels':>9}{'launches':>9}{'trips':>7}{'ms/step':>9}{'steps/s':>9}{'max|dobs|':>11}")
     nan = float("nan")
     for r in rows:
@@ -879,7 +944,8 @@ def print_table(rows):
             continue
         t, h = r.get("time", {}), r.get("rollout_hlo", {})
         same = r.get("same_as_default", {}).get("obs_max_abs_diff", nan)
-        print(head + f"{r['physics']['n_frames']:>9}{r['solver_used']['batch_max_per_substep']['mean']:>10.2f}"
+        ls_max = r.get("line_search_used", {}).get("per_substep", {}).get("max", nan)  # of any env, iteration
+        print(head + f"{r['physics']['n_frames']:>9}{r['solver_used']['batch_max_per_substep']['mean']:>10.2f}{ls_max:>7.0f}"
               f"{r['contacts_active']['per_substep_per_env']['mean']:>9.2f}{h.get('kernels_per_env_step', nan):>9,.0f}"
               f"{h.get('host_launches_per_env_step', nan):>9,.0f}{h.get('host_round_trips_per_env_step', nan):>7.1f}"
               f"{1e3 * t.get('s_per_env_step', nan):>9.2f}{t.get('env_steps_per_s', nan):>9,.0f}{same:>11.2g}")

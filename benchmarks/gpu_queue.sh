@@ -188,7 +188,7 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
     --out "$OUT/update_bound_ceiling_$b.json" 2>&1 | grep "env-only"; done ;;
 env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backend auto,mjx --num-envs 256 \
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
-    "${VARIANTS:-default,cmdbuf,cmdbuf_min1,concurrent,cmdbuf_concurrent,prune,pusher_easy@set:opt.iterations=4;opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3}" \
+    "${VARIANTS:-default,cmdbuf,cmdbuf_min1,concurrent,cmdbuf_concurrent,prune,pusher_easy@set:opt.ls_iterations=32,pusher_easy@set:opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3}" \
     2>&1 | grep -v "^$" ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
