@@ -1254,10 +1254,10 @@ def test_same_outputs_is_bit_identity_and_the_largest_difference(xs, i, d):
 @pytest.mark.parametrize("backend", ["mjx", "generalized"])
 def test_env_profile_probe_steps_as_the_task(backend):
     """The profile's probe (the task's step with its substeps replayed to read the solver: MJX's
-    loop trips counted beside its state, brax generalized's solve rerun) gives the task's own
-    trajectory: bit for bit on MJX; on generalized to 1 ulp (the rerun solve and collision in the
-    same program change how XLA fuses the step's last ops), and the rerun solve gives the step's
-    constraint force."""
+    loop and line-search trips counted beside its state, brax generalized's solve rerun) gives
+    the task's own trajectory to float32 rounding (the statistics computed in the same program
+    change how XLA fuses the step's last ops: 2.8e-8 on MJX, 0 on generalized on 2026-12-24),
+    and the rerun solve gives the step's constraint force. Variants are compared probe to probe."""
     if not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("heavy (two pusher compiles): set HCRL_ALL_ENVS=1")
     env_profile = benchmark("env_profile")
@@ -1271,10 +1271,7 @@ def test_env_profile_probe_steps_as_the_task(backend):
     assert float(np.asarray(stats["force_error"]).max()) < 1e-4
     plain = compiled(jax.jit(lambda k, a: jax.lax.scan(lambda s, x: (jax.vmap(env.step)(s, x),) * 2,
                                                        jax.vmap(env.reset)(k), a)[1].obs))(keys, actions)
-    if backend == "mjx":
-        np.testing.assert_array_equal(np.asarray(obs), np.asarray(plain))
-    else:
-        np.testing.assert_allclose(np.asarray(obs), np.asarray(plain), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(obs), np.asarray(plain), rtol=0, atol=1e-6)
 
 
 def test_env_profile_push_actions_bring_the_tip_to_the_object():
