@@ -27,12 +27,14 @@
 #                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
 #                   such row also times the default in its process and compares the outputs bit for
 #                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; hcrl and crl with
-#                   loops in the graphs too, and hcrl so at 5 seeds (§26); hcrl at 5 seeds with
-#                   --energy-matmul (concurrent, loops: today's spring defaults); hcrl on
-#                   MJX; crl at 5 seeds; crl with --energy-matmul; hcrl at matmul precisions float32
-#                   and bfloat16 (JAX_DEFAULT_MATMUL_PRECISION; concurrent, loops); hcrl on MJX without XLA's GEMM
-#                   autotuning; the env-only ceilings on this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,loops_concurrent,loops_concurrent_crl,s5_loops,
-#                   s5_matmul,mjx,s5_crl,s1_matmul_crl,float32,bfloat16,mjx_noat,ceiling_*}.json;
+#                   loops in the graphs too (hcrl then at matmul precisions float32 and bfloat16,
+#                   JAX_DEFAULT_MATMUL_PRECISION, today's default being TF32; crl), hcrl so at 5 seeds
+#                   (§26), then at 5 seeds in bfloat16 (§29a); hcrl at 5 seeds with --energy-matmul
+#                   (concurrent, loops: today's spring defaults); hcrl on MJX; crl at 5 seeds; crl with
+#                   --energy-matmul; hcrl on MJX without XLA's GEMM autotuning; the env-only ceilings on
+#                   this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,
+#                   loops_concurrent,float32,bfloat16,loops_concurrent_crl,s5_loops,s5_bfloat16,
+#                   s5_matmul,mjx,s5_crl,s1_matmul_crl,mjx_noat,ceiling_*}.json;
 #                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, concurrent on an H100,
 #                   BENCHMARKS §22; the
 #                   `concurrent` row times the default HCRL update in its own process, so on either
@@ -75,10 +77,10 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (#21's side by side under --graph-loops ran, BENCHMARKS §29): #21's last
-#                   rows, UB_ONLY="loops_concurrent float32 bfloat16" STAGE=update_bound UB_SECONDS=400
-#                   (the matmul precisions beside today's default, TF32, in one call; §29's
-#                   predictions), then UB_ONLY="s5_loops s5_matmul" UB_SECONDS=400; then
+#                   Next (s5_loops and s5_matmul ran, BENCHMARKS §29a): #21's last rows,
+#                   UB_ONLY="loops_concurrent float32 bfloat16 s5_loops s5_bfloat16" STAGE=update_bound
+#                   UB_SECONDS=530 (the matmul precisions beside today's default, TF32, in one call,
+#                   rows in the stage's order; §29's and §29a's predictions); then
 #                   #18's table of §14d, STAGE=env_profile BUDGET=400 (one call, never run yet; the
 #                   variants it has no time for are skipped, and VARIANTS=... runs them in another); then
 #                   #20's second task, ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545 (CRL's
@@ -174,14 +176,18 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   # collect's loops as graphs
   loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
   tp loops_concurrent --algos hcrl $cc $loops
+  # the matmul precisions beside today's default (TF32) of the same program, so right after it:
+  # rows run in this order whatever the order of UB_ONLY's names
+  for prec in float32 bfloat16; do JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl $cc $loops; done
   tp loops_concurrent_crl --algos crl $cc $loops  # CRL on spring is 5% short of 1.5x JaxGCRL's (§24)
   tp s5_loops --algos hcrl --num-seeds 5 $cc $loops
+  # at five seeds the GPU is busy 95% and the GEMMs are over half of it (BENCHMARKS §29a)
+  JAX_DEFAULT_MATMUL_PRECISION=bfloat16 tp s5_bfloat16 --algos hcrl --num-seeds 5 $cc $loops
   # under today's defaults on spring ($cc $loops): beside s5_loops, loops_concurrent in one call
   tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True $cc $loops
   tp mjx --algos hcrl --backend mjx
   tp s5_crl --algos crl --num-seeds 5
   tp s1_matmul_crl --algos crl --set energy_matmul=True
-  for prec in float32 bfloat16; do JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl $cc $loops; done
   XLA_FLAGS=--xla_gpu_autotune_level=0 tp mjx_noat --algos hcrl --backend mjx
   for b in spring mjx; do [ $((ub - SECONDS + STAGE_START)) -gt 40 ] || break
     timeout 40 python3 benchmarks/throughput.py --env ant --backend $b --num-envs 256 \
