@@ -558,7 +558,7 @@ def push_action(env, state, noise):
     if not (hasattr(env, "_tip") and hasattr(env, "_objects")):
         raise ValueError(f"--actions push: {env.name} is not a pusher task (no tip and object)")
     ps = state.pipeline_state
-    n = env.action_size
+    n = env.action_size  # the pushers' 7 motors drive the arm's joints, q[:7]
 
     def tip(q_arm):
         return env._com(env.pipeline_init(ps.q.at[:n].set(q_arm), ps.qd), env._tip)
@@ -570,7 +570,7 @@ def push_action(env, state, noise):
 
 def probe_program(env, num_envs: int, steps: int, seed: int = 0, actions_kind: str = "uniform"):
     """A jitted rollout of `steps` env steps from fixed reset keys under fixed actions
-    (`probe_actions`): (observations (steps, N, obs), per-substep stats, reset q (N, nq), final
+    (`probe_actions`; "push" adds them to `push_action`'s closed-loop torques): (observations (steps, N, obs), per-substep stats, reset q (N, nq), final
     physics state)."""
     import jax
 
