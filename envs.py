@@ -1297,8 +1297,9 @@ class HumanoidMaze(Humanoid):
 # ---------------------------------------------------------------------------------------
 # The MJCF's timestep 0.01 and solver (Newton, 4 iterations), with its line search cut from
 # MuJoCo's default 50 steps to 8: under vmap every solver iteration runs all of them, converged
-# or not (the 42 cut were 74% of the step's kernels), while no cheetah state seen needs more than
-# 3, so the trajectories are bit for bit JaxGCRL's (16 envs x 1000 steps of full-force strokes).
+# or not (the 42 cut were 74% of the step's kernels), while in the cheetah states seen the steps
+# past the 3rd change nothing, so the trajectories are JaxGCRL's to float32 rounding (16 envs x
+# 1000 steps of full-force strokes: bit for bit, or one 1-ulp difference late in the episode).
 CHEETAH_PHYSICS = {"mjx": Physics(None, 5, {"opt.ls_iterations": 8})}
 
 

@@ -1169,9 +1169,9 @@ def test_prune_contacts_keeps_arm_push_easy_rollout():
 
 
 def test_cheetah_line_search_bound_keeps_jaxgcrls_trajectory():
-    """cheetah's line search is cut from MuJoCo's 50 steps to 8 (CHEETAH_PHYSICS) because no state
-    needs more than 3: 100 steps of full-force strokes (and contacts) under both give the same
-    numbers, bit for bit, while a bound below the need (1) changes them."""
+    """cheetah's line search is cut from MuJoCo's 50 steps to 8 (CHEETAH_PHYSICS) because the steps
+    past the 3rd change nothing in the states seen: 100 steps of full-force strokes (and contacts)
+    under both give the same numbers, bit for bit, while a bound below the need (1) changes them."""
     if not os.environ.get("HCRL_ALL_ENVS"):
         pytest.skip("heavy (three cheetah compiles): set HCRL_ALL_ENVS=1")
     ours = envs.make_env("cheetah")
