@@ -414,14 +414,14 @@ def _generalized_solve(env, ps, act):
 
 
 @contextlib.contextmanager
-def counted_while_loops(trips: List, line_search: List | None = None):
+def counted_while_loops(trips: List, line_search: List):
     """While tracing inside this block, every jax.lax.while_loop also counts its iterations and
     appends the count (a value of the same trace) to `trips`. The counter rides in the carry
     beside the loop's own state and no value of the loop reads it, so the loop computes what it
     computes without it. Under vmap an env's count stops when its own condition turns false.
     (MJX's solver keeps its iteration count in its loop state and does not return it.)
 
-    With `line_search`, each loop also appends the most line-search steps any of its trips took:
+    Each loop also appends to `line_search` the most line-search steps any of its trips took:
     MJX's line search is a scan of opt.ls_iterations steps, each a cond that does nothing once
     the search is done, and its context counts the steps taken (`ls_iter`), which the solver
     drops; the scan is wrapped to read that count, again without changing what it computes."""
@@ -449,8 +449,7 @@ def counted_while_loops(trips: List, line_search: List | None = None):
         zero = jnp.zeros((), jnp.int32)
         out, n, most = plain(lambda c: cond_fun(c[0]), body, (init_val, zero, zero))
         trips.append(n)
-        if line_search is not None:
-            line_search.append(most)
+        line_search.append(most)
         return out
 
     jax.lax.while_loop, mjx_solver._while_loop_scan = while_loop, scan
