@@ -40,7 +40,9 @@ since XLA reads XLA_FLAGS once at start:
   A variant that cannot apply (GPU flags on a CPU, a solver field the backend does
   not read, nothing to prune) is skipped with the reason in its line.
 Each variant's rollout is compared with the default's: the max |difference| of every observation
-and of the final physics state. --check-same runs only that (20 steps, or --steps) and skips timing.
+and of the final physics state. --check-same runs only that (20 steps, or --steps) and skips timing;
+--time-only skips it and the HLO readings and only times each variant (the compiles that fit a GPU
+call's minutes: each reading is a compile of its own).
 Workers compile in parallel (--parallel), then take turns to time (a file lock), so one timing
 at a time uses the device; --budget stops them and keeps every finished stage.
 """
@@ -648,6 +650,10 @@ def worker(spec: Dict) -> None:
            "model": {"nq": int(m.nq), "nv": int(m.nv), "nbody": int(m.nbody), "ngeom": int(m.ngeom), "nu": int(m.nu)},
            "contacts": contact_model(env), "solver": solver_settings(env)}
 
+    if spec["time_only"]:
+        info, roll, es = throughput.prepare_ceiling(task, backend, n, unroll_length=steps, env=env)
+        return time_rollout(spec, row, info, roll, es, steps, kernels_per_env_step=None)
+
     # PROBE ROLLOUT: solver iterations, contacts, and the arrays the variants are compared on
     t0 = time.time()
     run, keys, actions = probe_program(env, n, steps, actions_kind=spec["actions"])
@@ -700,6 +706,13 @@ def worker(spec: Dict) -> None:
         rollout[k.replace("_call", "_env_step")] = rollout.pop(k) / steps
     row["rollout_hlo"] = rollout
     write_row(spec, row, "rollout structure")
+    time_rollout(spec, row, info, roll, es, steps, rollout["kernels_per_env_step"], rollout["host_launches_per_env_step"])
+
+
+def time_rollout(spec, row, info, roll, es, steps, kernels_per_env_step, host_launches_per_env_step=None):
+    """The training rollout's env steps per second, after a warm-up, one worker at a time."""
+    import throughput
+
     lock = throughput.wait_for_turn(spec["sync_dir"], spec["workers"]) if spec["sync_dir"] else None
     try:
         c = throughput.measure_ceiling(info, roll, es, repeats=spec["repeats"])
@@ -708,11 +721,11 @@ def worker(spec: Dict) -> None:
             lock.close()
     per_step = c["median_s_per_unroll"] / steps
     row["time"] = {"compile_s": c["compile_s"], "s_per_env_step": per_step,
-                   "env_steps_per_s": c["env_steps_per_s"], "unroll_spread_s": c["spread"],
-                   # what each would cost if the step were nothing but them
-                   "us_per_kernel": 1e6 * per_step / max(rollout["kernels_per_env_step"], 1),
-                   "us_per_host_launch": 1e6 * per_step / max(rollout["host_launches_per_env_step"], 1)}
-    write_row(spec, row, "all")
+                   "env_steps_per_s": c["env_steps_per_s"], "unroll_spread_s": c["spread"]}
+    if kernels_per_env_step is not None:  # what each would cost if the step were nothing but them
+        row["time"]["us_per_kernel"] = 1e6 * per_step / max(kernels_per_env_step, 1)
+        row["time"]["us_per_host_launch"] = 1e6 * per_step / max(host_launches_per_env_step, 1)
+    write_row(spec, row, "time only" if spec["time_only"] else "all")
 
 
 def pair_report(env, stats, q0, samples) -> List[Dict]:
@@ -816,6 +829,8 @@ def main():
                    help=f"comma list of {', '.join(VARIANTS)}, set:FIELD=VALUE;...; TASK@VARIANT: for that task only")
     p.add_argument("--check-same", action="store_true",
                    help="only the probe rollout of each variant, compared with the default's")
+    p.add_argument("--time-only", action="store_true",
+                   help="only each variant's timed rollout: no probe rollout, no HLO readings, no comparison")
     p.add_argument("--actions", default="uniform", choices=("uniform", "bangbang", "push"),
                    help="the probe rollout's actions (probe_actions; push: push_action); the timed unrolls draw uniform ones")
     p.add_argument("--repeats", type=int, default=5, help="timed unrolls (median)")
@@ -831,6 +846,8 @@ def main():
 
     if not a.tasks:
         p.error("name at least one task")
+    if a.time_only and a.check_same:
+        p.error("--time-only and --check-same exclude each other: one times, the other only compares")
     import envs
     variants = []  # (the one task it is for, or None; the variant)
     for v in filter(None, a.variants.split(",")):
@@ -877,7 +894,7 @@ def main():
         for i, (task, backend, v) in enumerate(batch):
             tag = f"{task}.{backend}.{v.name.replace(':', '_').replace(';', '_')}"
             spec = {"task": task, "backend": backend, "variant": v.name, "num_envs": a.num_envs, "steps": steps,
-                    "repeats": a.repeats, "reach_samples": a.reach_samples, "check_only": a.check_same, "actions": a.actions,
+                    "repeats": a.repeats, "reach_samples": a.reach_samples, "check_only": a.check_same, "time_only": a.time_only, "actions": a.actions,
                     "sync_dir": sync, "workers": len(batch),
                     "result": os.path.join(work, tag + ".json"), "arrays": os.path.join(work, tag + ".npz")}
             env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false",
@@ -917,7 +934,7 @@ def main():
     for (task, backend, name), spec in results.items():
         row = json.load(open(spec["result"]))
         base = results.get((task, backend, "default"))
-        if name != "default" and base:
+        if name != "default" and base and not a.time_only:  # --time-only: no probe arrays
             row["same_as_default"] = compare(base["arrays"], spec["arrays"])
         rows.append(row)
     for row in rows:
@@ -944,8 +961,10 @@ def print_table(rows):
         t, h = r.get("time", {}), r.get("rollout_hlo", {})
         same = r.get("same_as_default", {}).get("obs_max_abs_diff", nan)
         ls_max = r.get("line_search_used", {}).get("per_substep", {}).get("max", nan)  # of any env, iteration
-        print(head + f"{r['physics']['n_frames']:>9}{r['solver_used']['batch_max_per_substep']['mean']:>10.2f}{ls_max:>7.0f}"
-              f"{r['contacts_active']['per_substep_per_env']['mean']:>9.2f}{h.get('kernels_per_env_step', nan):>9,.0f}"
+        iters = r.get("solver_used", {}).get("batch_max_per_substep", {}).get("mean", nan)  # no probe: --time-only
+        contacts = r.get("contacts_active", {}).get("per_substep_per_env", {}).get("mean", nan)
+        print(head + f"{r['physics']['n_frames']:>9}{iters:>10.2f}{ls_max:>7.0f}"
+              f"{contacts:>9.2f}{h.get('kernels_per_env_step', nan):>9,.0f}"
               f"{h.get('host_launches_per_env_step', nan):>9,.0f}{h.get('host_round_trips_per_env_step', nan):>7.1f}"
               f"{1e3 * t.get('s_per_env_step', nan):>9.2f}{t.get('env_steps_per_s', nan):>9,.0f}{same:>11.2g}")
 
