@@ -1214,6 +1214,23 @@ def test_env_profile_reads_loops_from_hlo():
     assert one["host_launches_per_call"] == one["kernels_per_call"]  # no command buffers on a CPU
 
 
+def test_gemm_precision_reads_what_each_product_asks_for():
+    """throughput.py's reading of an optimised HLO's matrix products: each product counted once
+    under what it asks for, a precision level or a dot algorithm, and nothing for the default,
+    whatever JAX's name for it ("bfloat16" is its DEFAULT level: BENCHMARKS §29b)."""
+    tp = benchmark("throughput")
+
+    def text(*precisions):
+        def f(a, b):
+            return sum(jnp.dot(a, b * (i + 1), precision=p) for i, p in enumerate(precisions))
+        return jax.jit(f).lower(jnp.ones((4, 4)), jnp.ones((4, 4))).compile().as_text()
+
+    assert tp.gemm_precision(text(None, "bfloat16")) == {}
+    assert tp.gemm_precision(text("highest", "highest", "BF16_BF16_F32")) == {
+        "precision highest,highest": 2, "algorithm dot_bf16_bf16_f32": 1}
+    assert tp.gemm_precision(text("tensorfloat32", None)) == {"precision high,high": 1}
+
+
 @fast
 @given(ivs=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 300)), min_size=1, max_size=12))
 def test_kernel_time_counts_busy_time_once(ivs):

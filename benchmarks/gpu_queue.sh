@@ -27,13 +27,13 @@
 #                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
 #                   such row also times the default in its process and compares the outputs bit for
 #                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; hcrl and crl with
-#                   loops in the graphs too (hcrl then at matmul precisions float32 and bfloat16,
-#                   JAX_DEFAULT_MATMUL_PRECISION, today's default being TF32; crl), hcrl so at 5 seeds
-#                   (§26), then at 5 seeds in bfloat16 (§29a); hcrl at 5 seeds with --energy-matmul
+#                   loops in the graphs too (hcrl then with FP32 and bf16 products, JAX_DEFAULT_MATMUL_PRECISION
+#                   float32 and BF16_BF16_F32, today's default being TF32, §29b; crl), hcrl so at 5 seeds
+#                   (§26), then at 5 seeds with bf16 products; hcrl at 5 seeds with --energy-matmul
 #                   (concurrent, loops: today's spring defaults); hcrl on MJX; crl at 5 seeds; crl with
 #                   --energy-matmul; hcrl on MJX without XLA's GEMM autotuning; the env-only ceilings on
 #                   this card: update_bound_{s1,s1_matmul,concurrent,concurrent_crl,s5,s5_concurrent,
-#                   loops_concurrent,float32,bfloat16,loops_concurrent_crl,s5_loops,s5_bfloat16,
+#                   loops_concurrent,float32,bf16,loops_concurrent_crl,s5_loops,s5_bf16,
 #                   s5_matmul,mjx,s5_crl,s1_matmul_crl,mjx_noat,ceiling_*}.json;
 #                   UB_SKIP: names not to run (s1 and s1_matmul ran on an H200, concurrent on an H100,
 #                   BENCHMARKS §22; the
@@ -48,6 +48,15 @@
 #                   them (env_profile.py's --variants, TASK@VARIANT for one task). hcrl.py's programs
 #                   get its `concurrent` variant by default on MJX, `cmdbuf_concurrent` on brax's
 #                   pipelines, generalized included (--graph-loops auto)
+#   STAGE=env_time  #18: the env-only speed alone (env_profile.py --time-only: no probe, no HLO
+#                   readings, one compile a variant) of pusher_easy, pusher_hard (generalized and
+#                   MJX), arm_push_easy and arm_push_hard, under XLA's defaults and hcrl.py's options
+#                   and at the solver bounds §14d/§14h keep: env_time_gpu.jsonl (BUDGET, default 450)
+#   STAGE=manip_train  #18: hcrl's training step at the paper config (throughput.py --breakdown)
+#                   on the four tasks under hcrl.py's options, and on the easy ones under XLA's
+#                   defaults too (§14d: generalized's env step is slower under both options):
+#                   manip_train_{pusher_easy,pusher_easy_xla,arm_push_easy,arm_push_easy_xla,
+#                   pusher_hard,arm_push_hard}.json (UB_SECONDS, default 540; UB_ONLY picks)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -77,17 +86,15 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (s5_loops and s5_matmul ran, BENCHMARKS §29a): #21's last rows,
-#                   UB_ONLY="loops_concurrent float32 bfloat16 s5_loops s5_bfloat16" STAGE=update_bound
-#                   UB_SECONDS=530 (the matmul precisions beside today's default, TF32, in one call,
-#                   rows in the stage's order; §29's and §29a's predictions); then
-#                   #18's table of §14d, STAGE=env_profile BUDGET=400 (one call, never run yet; the
-#                   variants it has no time for are skipped, and VARIANTS=... runs them in another); then
-#                   #20's second task, ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545 (CRL's
-#                   5 seeds fit one call, HCRL's 3+2; --calls 2 then --calls 1 on one warm machine);
-#                   then the rest of the reproduction.
+#                   Next (the queue; 2026-12-24's calls ran the precision rows, §29b, the env profile,
+#                   §14d, and HCRL's ant_u_maze_room row): #21's bf16 rows,
+#                   UB_ONLY="loops_concurrent bf16 s5_loops s5_bf16" STAGE=update_bound UB_SECONDS=420
+#                   (§29b's prediction); then #18, STAGE=env_time BUDGET=450 (about 400 s), then
+#                   STAGE=manip_train UB_SECONDS=540; then #20's ant_u_maze_room rows left (CRL's 5
+#                   seeds, HCRL (fixed)'s), ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545
+#                   (--calls 2 then --calls 1 on one warm machine); then the rest of the reproduction.
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
-#                   stay under about 450 s
+#                   stay under about 450 s where they can
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
 #                   CRL (../shared/anchors/jaxgcrl, set up as its README says in .anchor; carry .anchor)
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
@@ -135,6 +142,16 @@ speeds() {  # speeds NAME SUMMARY_JSON: one line of a run's speed and compile fi
   python3 -c "import json, sys; d = json.load(open(sys.argv[2])); print('SBS', sys.argv[1], {k: v for k, v in d.items()
     if k.endswith(('sps', '_s')) or 'sps_' in k or 'compile' in k})" "$1" "$2" 2>/dev/null
 }
+tp() {  # tp NAME ARGS...: one throughput.py --breakdown row of the stage ($stage_NAME.json), on
+  # TP_ENV (default ant), while the stage's $ub seconds from STAGE_START last; UB_ONLY/UB_SKIP pick rows
+  local name=$1 left=$((ub - SECONDS + STAGE_START)); shift
+  [ $left -gt 60 ] || { echo "$stage $name: skipped, ${left}s left"; return; }
+  case " ${UB_SKIP:-} " in *" $name "*) echo "$stage $name: skipped (UB_SKIP)"; return ;; esac
+  [ -z "${UB_ONLY:-}" ] || case " $UB_ONLY " in *" $name "*) ;; *) return ;; esac  # UB_ONLY: just these
+  echo "${stage^^} $name $(date +%T) (${left}s left)"
+  local cap=${UB_ROW_S:-200}
+  timeout $((left < cap ? left : cap)) python3 benchmarks/throughput.py --env "${TP_ENV:-ant}" --skip-ceiling --breakdown \
+    ${TP_TRACE---trace} --out "$OUT/${stage}_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced|  with)|Error"; }
 for stage in ${STAGE:-headline}; do
 case $stage in
 headline) run headline_hcrl_ant_3seeds --env ant --energy norm --num-seeds 3 ;;
@@ -156,14 +173,6 @@ spread) for rep in $(seq "${REPS:-2}"); do
   done
   tar czf "$OUT/spread.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d spread_*) && rm -f "$OUT"/spread_* ;;
 update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
-  tp() { local name=$1 left=$((ub - SECONDS + STAGE_START)); shift
-    [ $left -gt 60 ] || { echo "update_bound $name: skipped, ${left}s left"; return; }
-    case " ${UB_SKIP:-} " in *" $name "*) echo "update_bound $name: skipped (UB_SKIP)"; return ;; esac
-    [ -z "${UB_ONLY:-}" ] || case " $UB_ONLY " in *" $name "*) ;; *) return ;; esac  # UB_ONLY: just these
-    echo "UPDATE_BOUND $name $(date +%T) (${left}s left)"
-    local cap=${UB_ROW_S:-200}
-    timeout $((left < cap ? left : cap)) python3 benchmarks/throughput.py --env ant --skip-ceiling --breakdown --trace \
-      --out "$OUT/update_bound_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced|  with)|Error"; }
   tp s1 --algos hcrl crl
   tp s1_matmul --algos hcrl --set energy_matmul=True
   cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
@@ -177,12 +186,15 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
   tp loops_concurrent --algos hcrl $cc $loops
   # the matmul precisions beside today's default (TF32) of the same program, so right after it:
-  # rows run in this order whatever the order of UB_ONLY's names
-  for prec in float32 bfloat16; do JAX_DEFAULT_MATMUL_PRECISION=$prec tp "$prec" --algos hcrl $cc $loops; done
+  # rows run in this order whatever the order of UB_ONLY's names. JAX's level names are not the
+  # arithmetic: "bfloat16" is its DEFAULT level, which is TF32 on this GPU (BENCHMARKS §29b), so
+  # bf16 products are asked for by their dot algorithm
+  JAX_DEFAULT_MATMUL_PRECISION=float32 tp float32 --algos hcrl $cc $loops
+  JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 tp bf16 --algos hcrl $cc $loops
   tp loops_concurrent_crl --algos crl $cc $loops  # CRL on spring is 5% short of 1.5x JaxGCRL's (§24)
   tp s5_loops --algos hcrl --num-seeds 5 $cc $loops
-  # at five seeds the GPU is busy 95% and the GEMMs are over half of it (BENCHMARKS §29a)
-  JAX_DEFAULT_MATMUL_PRECISION=bfloat16 tp s5_bfloat16 --algos hcrl --num-seeds 5 $cc $loops
+  # at five seeds the GPU is busy 95% and the GEMMs are over half of it (BENCHMARKS §29a, §29b)
+  JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 tp s5_bf16 --algos hcrl --num-seeds 5 $cc $loops
   # under today's defaults on spring ($cc $loops): beside s5_loops, loops_concurrent in one call
   tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True $cc $loops
   tp mjx --algos hcrl --backend mjx
@@ -196,6 +208,21 @@ env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backe
     --repeats 3 --budget "${BUDGET:-540}" --out "$OUT/env_profile_gpu.jsonl" --variants \
     "${VARIANTS:-default,cmdbuf,cmdbuf_min1,concurrent,cmdbuf_concurrent,prune,pusher_easy@set:opt.ls_iterations=32,pusher_easy@set:opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_easy@substeps:10,pusher_easy@substeps:3}" \
     2>&1 | grep -v "^$" ;;
+env_time) python3 benchmarks/env_profile.py pusher_easy pusher_hard arm_push_easy arm_push_hard --backend auto,mjx \
+    --num-envs 256 --repeats 3 --time-only --budget "${BUDGET:-450}" --out "$OUT/env_time_gpu.jsonl" --variants \
+    "${VARIANTS:-default,concurrent,cmdbuf_concurrent,pusher_hard@set:opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_hard@set:opt.ls_iterations=6}" \
+    2>&1 | grep -v "^[{]" ;;
+manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
+  loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
+  # hcrl.py's options on each physics (concurrent; loops as graphs on brax's pipelines, not on MJX),
+  # each row also timing its updates under XLA's defaults; the collect under XLA's defaults in a row
+  # of its own (a generalized env step is slower under both options: BENCHMARKS §14d)
+  TP_ENV=pusher_easy tp pusher_easy --algos hcrl $cc $loops
+  TP_ENV=pusher_easy tp pusher_easy_xla --algos hcrl
+  TP_ENV=arm_push_easy tp arm_push_easy --algos hcrl $cc
+  TP_ENV=arm_push_easy tp arm_push_easy_xla --algos hcrl
+  TP_ENV=pusher_hard tp pusher_hard --algos hcrl $cc $loops
+  TP_ENV=arm_push_hard tp arm_push_hard --algos hcrl $cc ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
     2>&1 | grep -v "^$" ;;

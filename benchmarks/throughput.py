@@ -268,7 +268,8 @@ def gemm_precision(hlo_text):
     """How the compiled program's matrix products are asked to run: counts of their operand
     precisions and (where XLA names one) dot algorithms, as the optimised HLO writes them."""
     found = collections.Counter(re.findall(r'operand_precision":\[([^\]]*)\]', hlo_text))
-    found.update("algorithm " + a for a in re.findall(r'algorithm[":= ]+"?(ALG_\w+)', hlo_text))
+    # the backend config's proto name (ALG_DOT_...) or the HLO attribute (algorithm=dot_...)
+    found.update("algorithm " + a for a in re.findall(r'algorithm[":= ]+"?((?:ALG_|dot_)\w+)', hlo_text))
     found.update("precision " + p for p in re.findall(r"operand_precision=\{([^}]*)\}", hlo_text))
     return dict(found)
 
