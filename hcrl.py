@@ -169,6 +169,11 @@ class Args:
     """compute each logits matrix through one matrix product x y^T (and the rows' norms) instead of
     the (B, B, D) array of differences (speed only; dot and cos: float rounding; norm and l2 round
     differently where two representations nearly coincide)"""
+    matmul_precision: Literal["default", "float32", "bf16"] = "default"
+    """the networks' matrix products: default = JAX's default level (TF32 on the tensor cores of
+    recent NVIDIA GPUs), float32 = full float32, bf16 = inputs rounded to bfloat16 and summed in
+    float32 (speed only; rounds differently, so it needs a learning check before any default).
+    The physics and --energy-matmul's logits keep their own. A CPU computes float32 under each"""
     concurrent_kernels: bool = True
     """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side
     (xla_gpu_command_buffer_scheduling_mode CONCURRENT) instead of one after another (LHS, XLA's
@@ -346,6 +351,11 @@ def run_errors(args: Args) -> list:
 # NETWORKS: psi1, psi2, phi1, phi2 and the actor pi (paper symbols)
 # =========================================================================================
 INIT = nn.initializers.variance_scaling(1 / 3, "fan_in", "uniform")  # U(+-1/sqrt(fan_in))
+# --matmul-precision: what each layer's product asks XLA for. JAX's level names are not
+# arithmetics ("bfloat16" is its DEFAULT level, which is TF32 on an H100), so bf16 products are
+# asked for by their dot algorithm.
+MATMUL_PRECISION = {"default": None, "float32": jax.lax.Precision.HIGHEST,
+                    "bf16": jax.lax.DotAlgorithmPreset.BF16_BF16_F32}
 
 
 class MLP(nn.Module):
@@ -353,15 +363,16 @@ class MLP(nn.Module):
     hidden_dim: int = 256
     n_hidden: int = 2
     layer_norm: bool = False
+    precision: Any = None  # MATMUL_PRECISION's
 
     @nn.compact
     def __call__(self, x):
         for _ in range(self.n_hidden):
-            x = nn.Dense(self.hidden_dim, kernel_init=INIT)(x)
+            x = nn.Dense(self.hidden_dim, kernel_init=INIT, precision=self.precision)(x)
             if self.layer_norm:
                 x = nn.LayerNorm()(x)
             x = nn.swish(x)
-        return nn.Dense(self.out_dim, kernel_init=INIT)(x)
+        return nn.Dense(self.out_dim, kernel_init=INIT, precision=self.precision)(x)
 
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -373,10 +384,11 @@ class Actor(nn.Module):
     action_dim: int
     hidden_dim: int = 256
     n_hidden: int = 2
+    precision: Any = None
 
     @nn.compact
     def __call__(self, obs):
-        h = MLP(2 * self.action_dim, self.hidden_dim, self.n_hidden)(obs)
+        h = MLP(2 * self.action_dim, self.hidden_dim, self.n_hidden, precision=self.precision)(obs)
         mean, raw = jnp.split(h, 2, axis=-1)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1)
         return mean, log_std
@@ -402,10 +414,11 @@ class Nets(NamedTuple):
 
 
 def make_nets(args: Args, action_dim: int) -> Nets:
-    enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm)
+    precision = MATMUL_PRECISION[args.matmul_precision]
+    enc = dict(hidden_dim=args.hidden_dim, n_hidden=args.n_hidden, layer_norm=args.layer_norm, precision=precision)
     first = args.intermediate_dim if args.algo == "hcrl" else args.repr_dim  # CRL's psi maps to the goal space
     return Nets(MLP(first, **enc), MLP(args.intermediate_dim, **enc), MLP(args.repr_dim, **enc),
-                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden),
+                MLP(args.repr_dim, **enc), Actor(action_dim, args.hidden_dim, args.n_hidden, precision),
                 MLP(1, **enc) if args.algo in BASELINES else None)
 
 

@@ -7,6 +7,7 @@ gradients that must vanish are checked to be exactly zero, those that must flow 
 import copy
 import csv
 import dataclasses
+import collections
 import functools
 import importlib
 import itertools
@@ -263,6 +264,34 @@ def test_energy_matmul_reaches_every_contrastive_stage(monkeypatch):
             for stage in hcrl.critic_stages(c):
                 stage.loss(ts.params["critic"], train.nets, c, b)
             assert len(calls) == expected, (argv, flag)
+
+
+def _product_precisions(text):
+    """Each stablehlo.dot_general of a lowered program: its precision level and whether it names
+    the bf16 dot algorithm."""
+    dots = [line for line in text.splitlines() if "stablehlo.dot_general" in line]
+    return collections.Counter((re.search(r"precision = \[(\w+),", d).group(1), "lhs_precision_type = bf16" in d)
+                               for d in dots)
+
+
+@pytest.mark.parametrize("precision, expected", [("default", ("DEFAULT", False)), ("float32", ("HIGHEST", False)),
+                                                 ("bf16", ("DEFAULT", True))])
+def test_matmul_precision_reaches_every_network_product(precision, expected):
+    """--matmul-precision is asked for by every product of every network, forward and backward:
+    all of an HCRL and a CRL update's products (both stages, the actor, their gradients), and
+    each network of a baseline's set (its Q and actor), and by no other level."""
+    for algo in ("hcrl", "crl"):
+        args, train, ts, b = nets_and_batch(("--algo", algo, "--matmul-precision", precision))
+        text = jax.jit(train.update).lower((ts.params, ts.opt), (b, jax.random.PRNGKey(0))).as_text()
+        found = _product_precisions(text)
+        assert set(found) == {expected} and found[expected] >= 6 * 3, (algo, found)  # 3 layers a net, fwd + bwd
+    args = hcrl.validate(parse([*TINY_TD, "--algo", "sac", "--matmul-precision", precision]), envs.make_env("point_mass"))
+    for name, net in hcrl.make_nets(args, 2)._asdict().items():
+        if net is None:
+            continue
+        x = jnp.zeros((3, 5))
+        p = net.init(jax.random.PRNGKey(0), x)
+        assert _product_precisions(jax.jit(net.apply).lower(p, x).as_text()) == {expected: args.n_hidden + 1}, name
 
 
 # ---------------------------------------------------------------------------------------

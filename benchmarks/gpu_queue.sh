@@ -27,8 +27,8 @@
 #                   scheduled concurrently (XLA's default, LHS, runs them one after another; each
 #                   such row also times the default in its process and compares the outputs bit for
 #                   bit: BENCHMARKS §22); hcrl at 5 seeds, without and with that; hcrl and crl with
-#                   loops in the graphs too (hcrl then with FP32 and bf16 products, JAX_DEFAULT_MATMUL_PRECISION
-#                   float32 and BF16_BF16_F32, today's default being TF32, §29b; crl), hcrl so at 5 seeds
+#                   loops in the graphs too (hcrl then with FP32 and bf16 networks, --matmul-precision,
+#                   today's default being TF32, §29b; crl), hcrl so at 5 seeds
 #                   (§26), then at 5 seeds with bf16 products; hcrl at 5 seeds with --energy-matmul
 #                   (concurrent, loops: today's spring defaults); hcrl on MJX; crl at 5 seeds; crl with
 #                   --energy-matmul; hcrl on MJX without XLA's GEMM autotuning; the env-only ceilings on
@@ -185,16 +185,15 @@ update_bound) STAGE_START=$SECONDS; ub=${UB_SECONDS:-570}
   # collect's loops as graphs
   loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
   tp loops_concurrent --algos hcrl $cc $loops
-  # the matmul precisions beside today's default (TF32) of the same program, so right after it:
-  # rows run in this order whatever the order of UB_ONLY's names. JAX's level names are not the
-  # arithmetic: "bfloat16" is its DEFAULT level, which is TF32 on this GPU (BENCHMARKS §29b), so
-  # bf16 products are asked for by their dot algorithm
-  JAX_DEFAULT_MATMUL_PRECISION=float32 tp float32 --algos hcrl $cc $loops
-  JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 tp bf16 --algos hcrl $cc $loops
+  # the networks' matmul precisions (--matmul-precision) beside today's default (TF32) of the same
+  # program, so right after it: rows run in this order whatever the order of UB_ONLY's names.
+  # (§29b's float32 row set JAX_DEFAULT_MATMUL_PRECISION for the whole process, physics included)
+  tp float32 --algos hcrl $cc $loops --set "matmul_precision='float32'"
+  tp bf16 --algos hcrl $cc $loops --set "matmul_precision='bf16'"
   tp loops_concurrent_crl --algos crl $cc $loops  # CRL on spring is 5% short of 1.5x JaxGCRL's (§24)
   tp s5_loops --algos hcrl --num-seeds 5 $cc $loops
   # at five seeds the GPU is busy 95% and the GEMMs are over half of it (BENCHMARKS §29a, §29b)
-  JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 tp s5_bf16 --algos hcrl --num-seeds 5 $cc $loops
+  tp s5_bf16 --algos hcrl --num-seeds 5 $cc $loops --set "matmul_precision='bf16'"
   # under today's defaults on spring ($cc $loops): beside s5_loops, loops_concurrent in one call
   tp s5_matmul --algos hcrl --num-seeds 5 --set energy_matmul=True $cc $loops
   tp mjx --algos hcrl --backend mjx
@@ -243,10 +242,10 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
         s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;; noloops) flags+=(--graph-loops off) ;; loops) flags+=(--graph-loops on) ;;
-        bf16) export JAX_DEFAULT_MATMUL_PRECISION=BF16_BF16_F32 ;; noat) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" ;;
+        bf16) flags+=(--matmul-precision bf16) ;; noat) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" ;;
         det) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_deterministic_ops=true" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done
-      HCRL=$ut/hcrl.py OUT=$OUT/sbs run "$name" "${flags[@]}" | grep -v "^  epoch"; unset JAX_DEFAULT_MATMUL_PRECISION XLA_FLAGS
+      HCRL=$ut/hcrl.py OUT=$OUT/sbs run "$name" "${flags[@]}" | grep -v "^  epoch"; unset XLA_FLAGS
       speeds "$name" "$OUT/sbs/${name}_summary.json"
     fi
     rm -rf "$OUT/sbs/runs"; tar cf "$OUT/sbs.tar" -C "$OUT" sbs
