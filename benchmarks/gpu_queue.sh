@@ -90,8 +90,10 @@
 #                   §14d, and HCRL's ant_u_maze_room row): #21's bf16 rows,
 #                   UB_ONLY="loops_concurrent bf16 s5_loops s5_bf16" STAGE=update_bound UB_SECONDS=420
 #                   (§29b's prediction); then #18, STAGE=env_time BUDGET=450 (about 400 s), then
-#                   STAGE=manip_train UB_SECONDS=540; then #20's ant_u_maze_room rows left (CRL's 5
-#                   seeds, HCRL (fixed)'s), ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545
+#                   STAGE=manip_train UB_SECONDS=540 (the pushers' rows and arm_push_easy's, about
+#                   500 s), then UB_ONLY="arm_push_hard arm_push_easy_xla" STAGE=manip_train; then
+#                   #20's ant_u_maze_room rows left (CRL's 5 seeds, HCRL (fixed)'s),
+#                   ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545
 #                   (--calls 2 then --calls 1 on one warm machine); then the rest of the reproduction.
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
 #                   stay under about 450 s where they can
@@ -216,12 +218,15 @@ manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--com
   # hcrl.py's options on each physics (concurrent; loops as graphs on brax's pipelines, not on MJX),
   # each row also timing its updates under XLA's defaults; the collect under XLA's defaults in a row
   # of its own (a generalized env step is slower under both options: BENCHMARKS §14d)
+  # An arm's env step is ~90 ms: 2 prefill unrolls, not 17 (the same programs, 85 s sooner), and
+  # about 250 s a row (two compiles of its collect, 12 timed unrolls)
+  arm="--prefill-unrolls 2"
   TP_ENV=pusher_easy tp pusher_easy --algos hcrl $cc $loops
   TP_ENV=pusher_easy tp pusher_easy_xla --algos hcrl
-  TP_ENV=arm_push_easy tp arm_push_easy --algos hcrl $cc
-  TP_ENV=arm_push_easy tp arm_push_easy_xla --algos hcrl
+  UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy --algos hcrl $cc $arm
   TP_ENV=pusher_hard tp pusher_hard --algos hcrl $cc $loops
-  TP_ENV=arm_push_hard tp arm_push_hard --algos hcrl $cc ;;
+  UB_ROW_S=320 TP_ENV=arm_push_hard tp arm_push_hard --algos hcrl $cc $arm
+  UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy_xla --algos hcrl $arm ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
     2>&1 | grep -v "^$" ;;

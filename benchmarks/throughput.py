@@ -141,22 +141,25 @@ def one_step(tr, drop_metrics=False):
     return lambda ts: tr.train_epoch(ts, 1)[0] if drop_metrics else tr.train_epoch(ts, 1)
 
 
-def replay_and_minibatches(env, args, tr, num_seeds=1):
-    """A state after 17 prefill unrolls (past min_replay_size), one training step's minibatches
-    drawn from it as the trainer draws them, and their actor keys (each per seed)."""
+def replay_and_minibatches(env, args, tr, num_seeds=1, prefill_unrolls=17):
+    """A state after prefill_unrolls prefill unrolls (17: past min_replay_size), one training
+    step's minibatches drawn from it as the trainer draws them, and their actor keys (each per
+    seed). Fewer unrolls time the same programs (no kernel's work depends on how full the buffer
+    is) and start sooner where an env step is slow (an arm's 17 unrolls: about 95 s on an H100)."""
     n = tr.updates_per_step * args.batch_size
 
     def minibatches(buf, k):
         b = hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.achieved_goal)
         return jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
 
-    ts = over(lambda k: tr.prefill(tr.init(k), 17), num_seeds)(seed_keys(0, num_seeds))
+    ts = over(lambda k: tr.prefill(tr.init(k), prefill_unrolls), num_seeds)(seed_keys(0, num_seeds))
     sample = over(minibatches, num_seeds)
     keys = over(lambda k: jax.random.split(k, tr.updates_per_step), num_seeds)(seed_keys(2, num_seeds))
     return ts, sample, sample(ts.buffer, seed_keys(1, num_seeds)), keys
 
 
-def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, trace=False, options=None):
+def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, trace=False, options=None,
+              prefill_unrolls=17):
     """Where one training step's time goes: collecting the unroll, sampling every minibatch,
     and the scan of updates (all stages), each jitted and timed on its own after a warm-up.
     With num_seeds > 1 each part runs over the seeds as hcrl.main batches them (vmap).
@@ -164,7 +167,7 @@ def breakdown(env_name, algo, num_envs, extra, num_seeds=1, drop_metrics=False, 
     update scan is then also compiled without them, in the same process, and the two timed and
     their outputs compared bit for bit (same_as_default)."""
     env, args, tr = trainer(env_name, algo, num_envs, {**extra, "num_seeds": num_seeds})
-    ts, sample, b, keys = replay_and_minibatches(env, args, tr, num_seeds)
+    ts, sample, b, keys = replay_and_minibatches(env, args, tr, num_seeds, prefill_unrolls)
     unroll = getattr(args, "update_unroll", 1)  # the field is newer than some commits we compare with
     compile_s = {}
 
@@ -374,6 +377,8 @@ def main():
                         "xla_gpu_command_buffer_scheduling_mode=CONCURRENT; the update scan is also "
                         "timed without them in the same process, and the outputs compared")
     p.add_argument("--repeats", type=int, default=10, help="timed calls per env-only figure")
+    p.add_argument("--prefill-unrolls", type=int, default=17,
+                   help="--breakdown: unrolls collected before the minibatches are drawn (17: past min_replay_size)")
     p.add_argument("--ceiling-xla-defaults", action="store_true",
                    help="compile the env-only rollout under XLA's defaults (as before 2026-12-24), not "
                         "with the options a default hcrl.py run gives its programs")
@@ -424,7 +429,7 @@ def main():
     runs = [(algo, n) for algo in a.algos for n in a.num_envs]
     for algo, n in runs if a.breakdown else []:
         add("breakdown", breakdown(a.env, algo, n, extra, a.num_seeds, a.drop_metrics, a.trace,
-                                   dict(kv.split("=", 1) for kv in a.compiler_option)))
+                                   dict(kv.split("=", 1) for kv in a.compiler_option), a.prefill_unrolls))
     variants = [dict(parse_kv(kv) for kv in v.split(",") if kv) for v in a.updates_only or [""]]
     for algo, n in runs if a.updates_only is not None else []:
         for row in updates_only(a.env, algo, n, extra, variants, a.drop_metrics):
