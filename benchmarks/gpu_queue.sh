@@ -49,7 +49,7 @@
 #                   get its `concurrent` variant by default on MJX, `cmdbuf_concurrent` on brax's
 #                   pipelines, generalized included (--graph-loops auto). Ran 2026-12-24 (§14d): the
 #                   readings of all 22 workers came back, the timing of one; env_time times them
-##   STAGE=env_time  #18: the env-only speed alone (env_profile.py --time-only: no probe, no HLO
+#   STAGE=env_time  #18: the env-only speed alone (env_profile.py --time-only: no probe, no HLO
 #                   readings, one compile a variant) of pusher_easy, pusher_hard (generalized and
 #                   MJX), arm_push_easy and arm_push_hard, under XLA's defaults and hcrl.py's options
 #                   and at the solver bounds §14d/§14h keep: env_time_gpu.jsonl (BUDGET, default 450)
