@@ -1183,7 +1183,20 @@ def make_evaluate(args: Args, env, algo: Algorithm, dev: Devices):
         per_episode = {"success_rate": reached, "time_near_goal": near, "final_dist": final_dist,
                        "episode_length": length}
         halves = {"sampled": slice(None, n), "deterministic": slice(n, None)}
-        return dev.mean({f"{way}_{m}": v[half].mean() for m, v in per_episode.items() for way, half in halves.items()})
+        out = {f"{way}_{m}": v[half].mean() for m, v in per_episode.items() for way, half in halves.items()}
+        if isinstance(env, envs_lib.RegionGoals):  # which regions the policy reaches, not only how often
+            region = jax.nn.one_hot(env.region_of(first.obs[:, env.state_dim:]), env.num_regions)  # (n, K)
+            out["goal_share"] = region.mean(0)
+            for way, half in halves.items():
+                out[f"{way}_hits"] = (reached[half][:, None] * region).mean(0)
+        out = dev.mean(out)  # the shares and hits of every device, so their ratio is over all episodes
+        if "goal_share" in out:  # a region no episode commands has no rate (nan)
+            share = out.pop("goal_share")
+            out.update({f"commanded_share_region{k}": share[k] for k in range(env.num_regions)})
+            for way in halves:
+                hits = out.pop(f"{way}_hits")
+                out.update({f"{way}_success_region{k}": hits[k] / share[k] for k in range(env.num_regions)})
+        return out
 
     return evaluate
 
@@ -1726,6 +1739,7 @@ class Logger:
 
         self.csv_path = os.path.join(run_dir, "progress.csv")
         self.csv_file, self.writer_csv, self.step = None, None, (at or {}).get("tb_step", 0)
+        self.csv_dropped = False  # columns a resumed run's file does not have (log)
         if at and at["csv_fields"]:
             with open(self.csv_path, "r+b") as f:
                 f.truncate(at["csv_bytes"])
@@ -1749,6 +1763,13 @@ class Logger:
             self.csv_file = open(self.csv_path, "w", newline="")
             self.writer_csv = csv.DictWriter(self.csv_file, fieldnames=list(rows[0]))
             self.writer_csv.writeheader()
+        new = [k for k in rows[0] if k not in self.writer_csv.fieldnames]
+        if new:  # a run resumed by an hcrl.py that logs more: its file keeps the columns it began with
+            if not self.csv_dropped:
+                print(f"progress.csv keeps the columns this run began with; not written there (TensorBoard "
+                      f"and summary.json have them): {', '.join(new)}", flush=True)
+            self.csv_dropped = True
+            rows = [{k: r.get(k, "") for k in self.writer_csv.fieldnames} for r in rows]
         self.writer_csv.writerows(rows)
         self.csv_file.flush()
         for k, v in scalars.items():

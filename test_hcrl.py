@@ -2230,6 +2230,26 @@ def test_a_run_saved_with_graph_loops_as_a_bool_resumes_as_on_or_off(straight, t
         assert hcrl.args_of_run({"graph_loops": saved}) == hcrl.Args(graph_loops=name)
 
 
+def test_a_resumed_log_that_gains_a_metric_keeps_its_file_s_columns(tmp_path, capsys):
+    """A run resumed by an hcrl.py that logs a metric more (e.g. a region task's success per
+    region): progress.csv goes on under the header it began with, rows complete and none lost
+    or duplicated, and the dropped column is named once (TensorBoard and summary.json keep it)."""
+    args = parse(TINY)
+    first = hcrl.Logger(args, str(tmp_path))
+    first.log(1, [{"env_steps": 1, "seed": 1, "a": 0.5}], {})
+    at = first.position()
+    first.log(2, [{"env_steps": 2, "seed": 1, "a": 0.7}], {})  # past the checkpoint: cut on resume
+    first.close()
+    again = hcrl.Logger(args, str(tmp_path), at)
+    for step in (2, 3):
+        again.log(step, [{"env_steps": step, "seed": 1, "a": 0.1 * step, "b": 1.0}], {})
+    again.close()
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    assert [r["env_steps"] for r in rows] == ["1", "2", "3"] and set(rows[0]) == {"env_steps", "seed", "a"}
+    assert [float(r["a"]) for r in rows] == pytest.approx([0.5, 0.2, 0.3])
+    assert capsys.readouterr().out.count("not written there") == 1
+
+
 @pytest.mark.parametrize("argv,need", [(["--max-replay-size", "10000000000"], "the replay buffer needs 1.4 TB"),
                                        (["--num-envs", "400000000"], "the replay buffer needs 576.0 GB")])
 def test_memory_guard_refuses_a_state_larger_than_the_free_memory(tmp_path, argv, need):
@@ -2812,6 +2832,29 @@ def test_every_algo_fits_a_goal_space_that_is_not_the_state_slice(algo_args):
     replay = jax.eval_shape(lambda ts: train.train_epoch(ts, 1), ts)[0].buffer.data["obs"]
     assert replay.shape[-1] == env.observation_size
     jax.eval_shape(train.evaluate, ts.params["actor"], jax.random.PRNGKey(0))
+
+
+def test_evaluation_splits_a_region_task_s_success_by_commanded_region():
+    """On a region task the evaluation also gives each region's share of the commanded goals and
+    the success rate of the episodes commanding it, for both ways of acting: the shares sum to 1
+    (every commanded goal names a region), each rate lies in [0, 1], and the rates weighted by
+    the shares give the overall rate; a task whose goal is a point gets no such columns."""
+    env = envs.make_env("point_mass_region")
+    argv = [*TINY, "--env", "point_mass_region", "--episode-length", "50", "--batch-size", "14",
+            "--num-eval-envs", "128"]
+    train = hcrl.make_train(hcrl.validate(parse(argv), env), env)
+    actor = train.init(jax.random.PRNGKey(0)).params["actor"]
+    res = {k: float(v) for k, v in jax.jit(train.evaluate)(actor, jax.random.PRNGKey(3)).items()}
+    share = np.array([res[f"commanded_share_region{k}"] for k in range(env.num_regions)])
+    assert share.sum() == pytest.approx(1.0) and (share > 0).all()
+    for way in ("sampled", "deterministic"):
+        rate = np.array([res[f"{way}_success_region{k}"] for k in range(env.num_regions)])
+        assert ((0 <= rate) & (rate <= 1)).all()
+        assert (share * rate).sum() == pytest.approx(res[f"{way}_success_rate"], abs=1e-6), way
+    # the two ways differ here, so a rate taken from the other half of the episodes shows
+    assert res["sampled_success_rate"] != res["deterministic_success_rate"]
+    args, train, ts, _ = nets_and_batch()  # point_mass: a goal that is a point
+    assert not [k for k in jax.eval_shape(train.evaluate, ts.params["actor"], jax.random.PRNGKey(0)) if "region" in k]
 
 
 @pytest.mark.parametrize("task,extra", [
