@@ -95,7 +95,11 @@
 #                   500 s), then UB_ONLY="arm_push_hard arm_push_easy_xla" STAGE=manip_train; then
 #                   #20's ant_u_maze_room rows left (CRL's 5 seeds, HCRL (fixed)'s),
 #                   ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545
-#                   (--calls 2 then --calls 1 on one warm machine); then the rest of the reproduction.
+#                   (--calls 2 then --calls 1 on one warm machine); then --energy-matmul's learning row,
+#                   ROWS=ant__hcrl_energy_matmul STAGE=reproduce (one call: the flag cuts a five-seed
+#                   step 11.7%, §29a, so if it learns as the plain energy does, every later row is
+#                   cheaper; likewise a bf16 row if §29b's s5_bf16 gains); then the rest of the
+#                   reproduction.
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
 #                   stay under about 450 s where they can
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
