@@ -1246,7 +1246,7 @@ def test_env_profile_reads_loops_from_hlo():
 def test_gemm_precision_reads_what_each_product_asks_for():
     """throughput.py's reading of an optimised HLO's matrix products: each product counted once
     under what it asks for, a precision level or a dot algorithm, and nothing for the default,
-    whatever JAX's name for it ("bfloat16" is its DEFAULT level: BENCHMARKS §29b)."""
+    whatever JAX's name for it ("bfloat16" is its DEFAULT level, not a bf16 product)."""
     tp = benchmark("throughput")
 
     def text(*precisions):
