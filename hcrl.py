@@ -1183,22 +1183,23 @@ def make_evaluate(args: Args, env, algo: Algorithm, dev: Devices):
         per_episode = {"success_rate": reached, "time_near_goal": near, "final_dist": final_dist,
                        "episode_length": length}
         halves = {"sampled": slice(None, n), "deterministic": slice(n, None)}
-        out = {f"{way}_{m}": v[half].mean() for m, v in per_episode.items() for way, half in halves.items()}
+        out = dev.mean({f"{way}_{m}": v[half].mean() for m, v in per_episode.items() for way, half in halves.items()})
         if isinstance(env, envs_lib.RegionGoals):  # which regions the policy reaches, not only how often
-            region = jax.nn.one_hot(env.region_of(first.obs[:, env.state_dim:]), env.num_regions)  # (n, K)
-            out["goal_share"] = region.mean(0)
-            for way, half in halves.items():
-                out[f"{way}_hits"] = (reached[half][:, None] * region).mean(0)
-        out = dev.mean(out)  # the shares and hits of every device, so their ratio is over all episodes
-        if "goal_share" in out:  # a region no episode commands has no rate (nan)
-            share = out.pop("goal_share")
-            out.update({f"commanded_share_region{k}": share[k] for k in range(env.num_regions)})
-            for way in halves:
-                hits = out.pop(f"{way}_hits")
-                out.update({f"{way}_success_region{k}": hits[k] / share[k] for k in range(env.num_regions)})
+            out.update(success_by_region(env, first.obs, reached, halves, dev))
         return out
 
     return evaluate
+
+
+def success_by_region(env, obs, reached, halves: Dict[str, slice], dev: Devices) -> Dict[str, jax.Array]:
+    """A region task's evaluation per commanded region k: its share of the episodes and, for each
+    way of acting (halves of `reached`), their success rate; both over every device's episodes,
+    so the rate is theirs all (nan for a region no episode commands)."""
+    region = jax.nn.one_hot(env.region_of(obs[:, env.state_dim:]), env.num_regions)  # (n, K)
+    share, hits = dev.mean((region.mean(0), {way: (reached[h][:, None] * region).mean(0) for way, h in halves.items()}))
+    out = {f"commanded_share_region{k}": share[k] for k in range(env.num_regions)}
+    out.update({f"{way}_success_region{k}": hit[k] / share[k] for way, hit in hits.items() for k in range(env.num_regions)})
+    return out
 
 
 # =========================================================================================
@@ -1744,7 +1745,8 @@ class Logger:
             with open(self.csv_path, "r+b") as f:
                 f.truncate(at["csv_bytes"])
             self.csv_file = open(self.csv_path, "a", newline="")
-            self.writer_csv = csv.DictWriter(self.csv_file, fieldnames=at["csv_fields"])
+            # an hcrl.py that logs more than the run began with: its file keeps its columns (log)
+            self.writer_csv = csv.DictWriter(self.csv_file, fieldnames=at["csv_fields"], extrasaction="ignore")
         self.tb = SummaryWriter(run_dir, purge_step=self.step + 1 if at else None)
         if not at:
             self.tb.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
@@ -1764,12 +1766,10 @@ class Logger:
             self.writer_csv = csv.DictWriter(self.csv_file, fieldnames=list(rows[0]))
             self.writer_csv.writeheader()
         new = [k for k in rows[0] if k not in self.writer_csv.fieldnames]
-        if new:  # a run resumed by an hcrl.py that logs more: its file keeps the columns it began with
-            if not self.csv_dropped:
-                print(f"progress.csv keeps the columns this run began with; not written there (TensorBoard "
-                      f"and summary.json have them): {', '.join(new)}", flush=True)
+        if new and not self.csv_dropped:
+            print(f"progress.csv keeps the columns this run began with; not written there (TensorBoard "
+                  f"and summary.json have them): {', '.join(new)}", flush=True)
             self.csv_dropped = True
-            rows = [{k: r.get(k, "") for k in self.writer_csv.fieldnames} for r in rows]
         self.writer_csv.writerows(rows)
         self.csv_file.flush()
         for k, v in scalars.items():

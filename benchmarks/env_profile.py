@@ -652,7 +652,7 @@ def worker(spec: Dict) -> None:
 
     if spec["time_only"]:
         info, roll, es = throughput.prepare_ceiling(task, backend, n, unroll_length=steps, env=env)
-        return time_rollout(spec, row, info, roll, es, steps, kernels_per_env_step=None)
+        return time_rollout(spec, row, info, roll, es, steps)
 
     # PROBE ROLLOUT: solver iterations, contacts, and the arrays the variants are compared on
     t0 = time.time()
@@ -706,11 +706,12 @@ def worker(spec: Dict) -> None:
         rollout[k.replace("_call", "_env_step")] = rollout.pop(k) / steps
     row["rollout_hlo"] = rollout
     write_row(spec, row, "rollout structure")
-    time_rollout(spec, row, info, roll, es, steps, rollout["kernels_per_env_step"], rollout["host_launches_per_env_step"])
+    time_rollout(spec, row, info, roll, es, steps)
 
 
-def time_rollout(spec, row, info, roll, es, steps, kernels_per_env_step, host_launches_per_env_step=None):
-    """The training rollout's env steps per second, after a warm-up, one worker at a time."""
+def time_rollout(spec, row, info, roll, es, steps):
+    """The training rollout's env steps per second, after a warm-up, one worker at a time; with
+    the rollout's HLO reading in the row, what a kernel and a host launch would cost."""
     import throughput
 
     lock = throughput.wait_for_turn(spec["sync_dir"], spec["workers"]) if spec["sync_dir"] else None
@@ -722,9 +723,10 @@ def time_rollout(spec, row, info, roll, es, steps, kernels_per_env_step, host_la
     per_step = c["median_s_per_unroll"] / steps
     row["time"] = {"compile_s": c["compile_s"], "s_per_env_step": per_step,
                    "env_steps_per_s": c["env_steps_per_s"], "unroll_spread_s": c["spread"]}
-    if kernels_per_env_step is not None:  # what each would cost if the step were nothing but them
-        row["time"]["us_per_kernel"] = 1e6 * per_step / max(kernels_per_env_step, 1)
-        row["time"]["us_per_host_launch"] = 1e6 * per_step / max(host_launches_per_env_step, 1)
+    if "rollout_hlo" in row:  # what each would cost if the step were nothing but them
+        h = row["rollout_hlo"]
+        row["time"]["us_per_kernel"] = 1e6 * per_step / max(h["kernels_per_env_step"], 1)
+        row["time"]["us_per_host_launch"] = 1e6 * per_step / max(h["host_launches_per_env_step"], 1)
     write_row(spec, row, "time only" if spec["time_only"] else "all")
 
 
