@@ -87,19 +87,16 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-24's calls ran the precision rows, §29b, the env profile,
-#                   §14d, and HCRL's ant_u_maze_room row): #21's bf16 rows,
-#                   UB_ONLY="loops_concurrent bf16 s5_loops s5_bf16" STAGE=update_bound UB_SECONDS=420
-#                   (§29b's prediction); then #18, STAGE=env_time BUDGET=450 (about 400 s), then
-#                   STAGE=manip_train UB_SECONDS=540 (the pushers' rows and arm_push_easy's, about
-#                   500 s), then UB_ONLY="arm_push_hard arm_push_easy_xla" STAGE=manip_train; then
-#                   #20's ant_u_maze_room rows left (CRL's 5 seeds, HCRL (fixed)'s),
-#                   ROWS="ant_u_maze_room__*" STAGE=reproduce BUDGET=545
-#                   (--calls 2 then --calls 1 on one warm machine); then --energy-matmul's learning row,
-#                   ROWS=ant__hcrl_energy_matmul STAGE=reproduce (one call: the flag cuts a five-seed
-#                   step 11.7%, §29a, so if it learns as the plain energy does, every later row is
-#                   cheaper; likewise a bf16 row if §29b's s5_bf16 gains); then the rest of the
-#                   reproduction.
+#                   Next (the queue; 2026-12-24's late calls ran #21's bf16 rows, §29c, #20's CRL
+#                   on ant_u_maze_room and #18's env-only times, §14i): #18's training steps,
+#                   STAGE=manip_train UB_SECONDS=540 (pusher_easy, pusher_easy_xla, arm_push_easy:
+#                   about 500 s), then UB_ONLY="pusher_hard arm_push_hard arm_push_easy_xla"
+#                   STAGE=manip_train, which decide hcrl.py's options on generalized (§14i); then
+#                   #20's fixed-sampling rows, ROWS="*__hcrl_fixed" STAGE=reproduce BUDGET=545
+#                   (--calls 2 then --calls 1 on one warm machine); then --energy-matmul's learning
+#                   row, ROWS=ant__hcrl_energy_matmul STAGE=reproduce (one call: the flag cuts a
+#                   five-seed step 11.7%, §29a, so if it learns as the plain energy does, every later
+#                   row is cheaper; bf16 buys nothing, §29c); then the rest of the reproduction.
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
 #                   stay under about 450 s where they can
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
