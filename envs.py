@@ -1607,6 +1607,12 @@ class Pusher2(PusherBase):
 # goal marker, link1..7 with the hand folded into link7, fingers), MJX only.
 # ---------------------------------------------------------------------------------------
 ARM_PHYSICS = {"mjx": Physics(0.002, 25, {"opt.iterations": 6, "opt.ls_iterations": 12})}
+# The push tasks' line search cut from JaxGCRL's 12 steps to 6: under vmap every solver iteration
+# runs all of them (456 of its 523 kernels at 12), while in the push states seen the steps past
+# the 6th change nothing: 100 steps of 4 envs under uniform, full-force and closed-loop pushing
+# actions give the same numbers bit for bit (a bound of 3 does not), and an env step on an H200
+# takes 54 instead of 81 ms. Not for binpick, whose contacts with the bin's walls need more.
+ARM_PUSH_PHYSICS = {"mjx": Physics(0.002, 25, {"opt.iterations": 6, "opt.ls_iterations": 6})}
 # Panda kinematics and inertials: (name, pos, quat, mass, com, fullinertia, range); range None
 # leaves the joint unlimited, as the task's simulated model has it (README.md says why).
 PANDA_LINKS = (
@@ -1963,7 +1969,9 @@ class ArmPush(ArmCubeTask):
     """`arm_push_easy`, `arm_push_hard`: push the cube from pad A to pad B (`ARM_PUSH_LEVELS`).
 
     Observation (21), goal, success and episode as `ArmCubeTask`; the cube starts at pad A's
-    centre + U(-half, half)^2, the goal at pad B's, 0.03 high."""
+    centre + U(-half, half)^2, the goal at pad B's, 0.03 high. Physics: `ARM_PUSH_PHYSICS`."""
+
+    physics = ARM_PUSH_PHYSICS
 
     def __init__(self, kind: str = "easy", backend: str = "mjx", panda_defaults: bool = False,
                  prune_contacts: bool = False):

@@ -1218,6 +1218,33 @@ def test_cheetah_line_search_bound_keeps_jaxgcrls_trajectory():
     assert np.abs(np.asarray(_fixed_action_rollout(short, steps=100, n=4, actions="bangbang")[0]) - obs_b).max() > 0
 
 
+def test_arm_push_line_search_bound_keeps_jaxgcrls_trajectory():
+    """arm_push's line search is cut from JaxGCRL's 12 steps to 6 (ARM_PUSH_PHYSICS) because the
+    steps past the 6th change nothing in the push states seen: 100 steps of full-force strokes,
+    with the hand or a finger striking the cube, give the same numbers under both, bit for bit,
+    while a bound below the need (3) changes them. Binpick keeps 12 (ARM_PHYSICS)."""
+    if not os.environ.get("HCRL_ALL_ENVS"):
+        pytest.skip("heavy (three arm compiles): set HCRL_ALL_ENVS=1")
+    assert envs.make_env("arm_binpick_easy").sys.opt.ls_iterations == 12
+    ours = envs.make_env("arm_push_hard")
+    assert ours.sys.opt.ls_iterations == 6 and ours.sys.mj_model.opt.ls_iterations == 12  # the MJCF's
+    theirs, short = envs.make_env("arm_push_hard"), envs.make_env("arm_push_hard")
+    theirs.sys = theirs.sys.tree_replace({"opt.ls_iterations": 12})
+    short.sys = short.sys.tree_replace({"opt.ls_iterations": 3})
+    obs_a, ps_a, dist_a = _fixed_action_rollout(ours, steps=100, n=4, actions="bangbang")
+    obs_b, ps_b, _ = _fixed_action_rollout(theirs, steps=100, n=4, actions="bangbang")
+    c, m = ps_a._impl.contact, ours.sys.mj_model
+    cube = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "cube_geom")
+    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table_geom")
+    g1, g2 = np.asarray(c.geom1)[0], np.asarray(c.geom2)[0]
+    struck = ((g1 == cube) | (g2 == cube)) & (g1 != table) & (g2 != table)  # the hand's and fingers' slots
+    assert struck.any() and (np.asarray(dist_a)[..., struck] < 0).any()  # the cube was struck
+    np.testing.assert_array_equal(obs_a, obs_b)
+    for leaf in ("qpos", "qvel", "qacc"):
+        np.testing.assert_array_equal(getattr(ps_a, leaf), getattr(ps_b, leaf))
+    assert np.abs(np.asarray(_fixed_action_rollout(short, steps=100, n=4, actions="bangbang")[0]) - obs_b).max() > 0
+
+
 def test_env_profile_reads_loops_from_hlo():
     """benchmarks/env_profile.py's reading of an optimised HLO: a known-trip loop runs its body
     n times and never its condition; a data-dependent loop runs the given trips, one condition
@@ -1342,8 +1369,37 @@ def test_env_profile_push_actions_bring_the_tip_to_the_object():
     gap = np.linalg.norm(obs[..., 7:10] - obs[..., 10:13], axis=-1)  # tip to object CoM, (9, 8)
     assert np.abs(np.asarray(actions)).max() <= 1.0
     assert np.diff(gap, axis=0).max() < 0 and (gap[0] - gap[-1]).min() > 0.03, gap
-    with pytest.raises(ValueError, match="not a pusher task"):
+    with pytest.raises(ValueError, match="neither a pusher task"):
         push_action(envs.make_env("reacher"), None, quiet)
+
+
+def test_env_profile_push_actions_strike_the_arms_cube():
+    """The "push" probe on an arm (joint targets along the fingers' Jacobian): noise-free from 4
+    reset states, its actions lie in [-1, 1] with the gripper shut, the fingers close in on the
+    cube in every env, and within 40 steps they slide the cube across the table in at least one."""
+    if not os.environ.get("HCRL_ALL_ENVS"):
+        pytest.skip("heavy (an arm compile with a Jacobian inside the rollout): set HCRL_ALL_ENVS=1")
+    push_action = benchmark("env_profile").push_action
+    env = envs.make_env("arm_push_easy")
+    quiet = jnp.zeros(env.action_size)
+
+    def rollout(keys):
+        def one(s, _):
+            a = jax.vmap(lambda st: push_action(env, st, quiet))(s)
+            s = jax.vmap(env.step)(s, a)
+            ps = s.pipeline_state
+            return s, (ps.q[:, 0:3], ps.x.pos[:, jnp.asarray(env._fingers)].mean(axis=1), a)
+        s = jax.vmap(env.reset)(keys)
+        ps = s.pipeline_state
+        return (ps.q[:, 0:3], ps.x.pos[:, jnp.asarray(env._fingers)].mean(axis=1)), jax.lax.scan(one, s, None, length=40)[1]
+    (cube0, fingers0), (cube, fingers, actions) = jax.jit(rollout)(jax.random.split(jax.random.PRNGKey(0), 4))
+    actions = np.asarray(actions)
+    assert np.abs(actions).max() <= 1.0 and (actions[..., 4] > 0).all()
+    gap0 = np.linalg.norm(np.asarray(fingers0) - np.asarray(cube0), axis=-1)
+    gap = np.linalg.norm(np.asarray(fingers) - np.asarray(cube), axis=-1).min(axis=0)
+    assert (gap < gap0 - 0.05).all(), (gap0, gap)
+    cube = np.asarray(cube)[..., :2]  # in the plane: the cube settles onto the table in the first steps
+    assert np.linalg.norm(cube[-1] - cube[4], axis=-1).max() > 0.01
 
 
 @settings(max_examples=12, deadline=None)

@@ -11,8 +11,8 @@ One JSON line per task, backend and variant (printed, and appended to --out):
   checked against both: a touch in the drawn configurations (within the joint limits) is an
   error; one in the rollout, whose joints can pass their soft limits, is reported.
 - solver: its settings, and over a rollout of --steps env steps from fixed reset keys under
-  fixed pseudo-random actions (--actions: uniform, or bangbang full-force strokes; or push, a
-  closed-loop pusher that strikes the object, for contact-rich states), the
+  fixed pseudo-random actions (--actions: uniform, or bangbang full-force strokes; or push, closed-loop
+  actions that strike the object with a pusher's tip or an arm's fingers, for contact-rich states), the
   iterations it used per substep (MJX: its solver loop's trips, counted; brax generalized: the
   iterations its projected-gradient solve needs, rerun beside the step) and the contacts active
   per substep.
@@ -526,7 +526,7 @@ def probe_actions(kind: str, steps: int, num_envs: int, action_size: int, seed: 
     "bangbang", every actuator at -1 or +1, switching with its own period of 4-40 steps and its
     own phase: sustained full-force strokes, the harder motion a trained policy makes (gaits,
     impacts) that uniform noise, averaging out over steps, does not reach; or "push", the noise
-    that `push_action` adds to its closed-loop torques."""
+    that `push_action` adds to its closed-loop actions."""
     import jax
     import jax.numpy as jnp
 
@@ -552,12 +552,16 @@ PUSH_GAIN, PUSH_DAMPING, PUSH_NOISE = 20.0, 0.5, 0.3
 
 
 def push_action(env, state, noise):
-    """One env's "push" action (see PUSH_GAIN) for a pusher task (`_tip`, `_objects`)."""
+    """One env's "push" action (see PUSH_GAIN) for a pusher task (`_tip`, `_objects`), or for an
+    arm task with a cube (`arm_push_action`)."""
     import jax
     import jax.numpy as jnp
 
+    if hasattr(env, "_fingers") and getattr(env, "marker_qpos", 0):
+        return arm_push_action(env, state, noise)
     if not (hasattr(env, "_tip") and hasattr(env, "_objects")):
-        raise ValueError(f"--actions push: {env.name} is not a pusher task (no tip and object)")
+        raise ValueError(f"--actions push: {env.name} is neither a pusher task (tip and object) "
+                         "nor an arm task with a cube")
     ps = state.pipeline_state
     n = env.action_size  # the pushers' 7 motors drive the arm's joints, q[:7]
 
@@ -569,9 +573,46 @@ def push_action(env, state, noise):
     return jnp.clip(PUSH_GAIN * jac.T @ error - PUSH_DAMPING * ps.qd[:n] + noise, -1.0, 1.0)
 
 
+# "push" on an arm (joint-angle targets, not torques): the fingers' midpoint (their bodies'
+# origins, which sit above the fingertips) is led to a point just behind the cube on the line
+# from the goal through it, ARM_PUSH_LIFT above the cube's centre, then on towards the goal, through
+# joint targets that step along the Jacobian transpose of that midpoint over the four driven
+# joints, the gripper shut. Hand and fingers then strike the cube and the table, the contacts a
+# pushing policy makes and fixed actions seldom do.
+ARM_PUSH_GAIN, ARM_PUSH_BEHIND, ARM_PUSH_NEAR, ARM_PUSH_LIFT = 4.0, 0.05, 0.04, 0.03
+ARM_DRIVEN = (0, 1, 3, 5)  # the arm joints a[0:4] drive (joints 1, 2, 4, 6)
+
+
+def arm_push_action(env, state, noise):
+    """One env's "push" action (see ARM_PUSH_GAIN) for an arm task with a cube."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    ps = state.pipeline_state
+    driven = jnp.asarray(ARM_DRIVEN)
+    bodies = jnp.asarray(env._fingers) + 1  # brax's links skip MuJoCo's world body
+
+    def fingers(q_driven):
+        q = ps.qpos.at[env._arm_q + driven].set(q_driven)
+        return mjx.kinematics(env.sys, ps.replace(qpos=q)).xpos[bodies].mean(axis=0)
+
+    q_driven = ps.q[env._arm_q + driven]
+    at = fingers(q_driven)
+    cube, goal = ps.q[0:3], ps.q[env.marker_qpos:env.marker_qpos + 3]
+    way = (goal - cube).at[2].set(0.0)
+    way = way / (jnp.linalg.norm(way) + 1e-6)
+    lift = jnp.array([0.0, 0.0, ARM_PUSH_LIFT])
+    behind = cube - ARM_PUSH_BEHIND * way + lift
+    target = jnp.where(jnp.linalg.norm(at - behind) < ARM_PUSH_NEAR, goal.at[2].set(cube[2]) + lift, behind)
+    step = ARM_PUSH_GAIN * jax.jacfwd(fingers)(q_driven).T @ (target - at)
+    a = (q_driven + step - env._target_mid[driven]) / env._target_half[driven]
+    return jnp.clip(jnp.concatenate([a, jnp.ones(1)]) + noise, -1.0, 1.0)
+
+
 def probe_program(env, num_envs: int, steps: int, seed: int = 0, actions_kind: str = "uniform"):
     """A jitted rollout of `steps` env steps from fixed reset keys under fixed actions
-    (`probe_actions`; "push" adds them to `push_action`'s closed-loop torques): (observations (steps, N, obs), per-substep stats, reset q (N, nq), final
+    (`probe_actions`; "push" adds them to `push_action`'s closed-loop actions): (observations (steps, N, obs), per-substep stats, reset q (N, nq), final
     physics state)."""
     import jax
 

@@ -429,7 +429,10 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
     # not timed: the physics of ant and ant_u_maze, with a goal code read from the target's position
     "ant_region": 363_745 * SPRING_X, "ant_u_maze_room": MAZES_1024["ant_u_maze"],
     "reacher": 223_613, "cheetah": 39_005,
-    "pusher_easy": 53_537, "pusher_hard": 53_235, "arm_push_easy": 6_412, "arm_push_hard": 6_919}
+    "pusher_easy": 53_537, "pusher_hard": 53_235,
+    # the arms' line search of 12 then; at today's 6 arm_push_hard's env step at 256 envs is 1.51x
+    # (an H200, BENCHMARKS.md §14i), taken as the same at 1024 envs
+    "arm_push_easy": 6_412 * 1.51, "arm_push_hard": 6_919 * 1.51}
 PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
 _HCRL_FIXED, _HCRL_SEED = 298.0, 72.2  # the LHS fit of ant__hcrl's groups above
 _HCRL_UPDATE = _HCRL_SEED - PHYSICS_S["ant"]
