@@ -1609,9 +1609,10 @@ class Pusher2(PusherBase):
 ARM_PHYSICS = {"mjx": Physics(0.002, 25, {"opt.iterations": 6, "opt.ls_iterations": 12})}
 # The push tasks' line search cut from JaxGCRL's 12 steps to 6: under vmap every solver iteration
 # runs all of them (456 of its 523 kernels at 12), while in the push states seen the steps past
-# the 6th change nothing: 100 steps of 4 envs under uniform, full-force and closed-loop pushing
-# actions give the same numbers bit for bit (a bound of 3 does not), and an env step on an H200
-# takes 54 instead of 81 ms. Not for binpick, whose contacts with the bin's walls need more.
+# the 6th change nothing: rollouts under uniform, full-force and closed-loop pushing actions (up
+# to 100 steps of 4 envs, the cube struck) give the same numbers bit for bit, as does JaxGCRL's own
+# env (a bound of 3 does not), and an env step on an H200 takes 54 instead of 81 ms. Not for
+# binpick, whose contacts with the bin's walls need more.
 ARM_PUSH_PHYSICS = {"mjx": Physics(0.002, 25, {"opt.iterations": 6, "opt.ls_iterations": 6})}
 # Panda kinematics and inertials: (name, pos, quat, mass, com, fullinertia, range); range None
 # leaves the joint unlimited, as the task's simulated model has it (README.md says why).

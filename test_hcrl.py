@@ -1383,15 +1383,16 @@ def test_env_profile_push_actions_strike_the_arms_cube():
     env = envs.make_env("arm_push_easy")
     quiet = jnp.zeros(env.action_size)
 
+    def cube_and_fingers(s):
+        return s.pipeline_state.q[:, 0:3], s.pipeline_state.x.pos[:, jnp.asarray(env._fingers)].mean(axis=1)
+
     def rollout(keys):
         def one(s, _):
             a = jax.vmap(lambda st: push_action(env, st, quiet))(s)
             s = jax.vmap(env.step)(s, a)
-            ps = s.pipeline_state
-            return s, (ps.q[:, 0:3], ps.x.pos[:, jnp.asarray(env._fingers)].mean(axis=1), a)
+            return s, (*cube_and_fingers(s), a)
         s = jax.vmap(env.reset)(keys)
-        ps = s.pipeline_state
-        return (ps.q[:, 0:3], ps.x.pos[:, jnp.asarray(env._fingers)].mean(axis=1)), jax.lax.scan(one, s, None, length=40)[1]
+        return cube_and_fingers(s), jax.lax.scan(one, s, None, length=40)[1]
     (cube0, fingers0), (cube, fingers, actions) = jax.jit(rollout)(jax.random.split(jax.random.PRNGKey(0), 4))
     actions = np.asarray(actions)
     assert np.abs(actions).max() <= 1.0 and (actions[..., 4] > 0).all()
