@@ -52,7 +52,8 @@
 #   STAGE=env_time  #18: the env-only speed alone (env_profile.py --time-only: no probe, no HLO
 #                   readings, one compile a variant) of pusher_easy, pusher_hard (generalized and
 #                   MJX), arm_push_easy and arm_push_hard, under XLA's defaults and hcrl.py's options
-#                   and at the solver bounds §14d/§14h keep: env_time_gpu.jsonl (BUDGET, default 450)
+#                   and at the solver bounds §14d/§14h keep (the push arms at JaxGCRL's 12 beside
+#                   today's 6, §14j): env_time_gpu.jsonl (BUDGET, default 450)
 #   STAGE=manip_train  #18: hcrl's training step at the paper config (throughput.py --breakdown)
 #                   on the four tasks under hcrl.py's options, and on the easy ones under XLA's
 #                   defaults too (§14d: generalized's env step is slower under both options):
@@ -213,14 +214,14 @@ env_profile) python3 benchmarks/env_profile.py pusher_easy arm_push_easy --backe
     2>&1 | grep -v "^$" ;;
 env_time) python3 benchmarks/env_profile.py pusher_easy pusher_hard arm_push_easy arm_push_hard --backend auto,mjx \
     --num-envs 256 --repeats 3 --time-only --budget "${BUDGET:-450}" --out "$OUT/env_time_gpu.jsonl" --variants \
-    "${VARIANTS:-default,concurrent,cmdbuf_concurrent,pusher_hard@set:opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=6,arm_push_hard@set:opt.ls_iterations=6}" \
+    "${VARIANTS:-default,concurrent,cmdbuf_concurrent,pusher_hard@set:opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=12,arm_push_hard@set:opt.ls_iterations=12}" \
     2>&1 | grep -v "^[{]" ;;
 manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
   loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
   # hcrl.py's options on each physics (concurrent; loops as graphs on brax's pipelines, not on MJX),
   # each row also timing its updates under XLA's defaults; the collect under XLA's defaults in a row
   # of its own (a generalized env step is slower under both options: BENCHMARKS §14d)
-  # An arm's env step is ~90 ms: 2 prefill unrolls, not 17 (the same programs, 85 s sooner), and
+  # An arm's env step is 55-90 ms (line search 6 or 12, §14j): 2 prefill unrolls, not 17 (the same programs, 85 s sooner), and
   # about 250 s a row (two compiles of its collect, 12 timed unrolls)
   arm="--prefill-unrolls 2"
   TP_ENV=pusher_easy tp pusher_easy --algos hcrl $cc $loops
