@@ -1613,7 +1613,8 @@ ARM_PHYSICS = {"mjx": Physics(0.002, 25, {"opt.iterations": 6, "opt.ls_iteration
 # to 100 steps of 4 envs, the cube struck) give the same numbers bit for bit, as does JaxGCRL's own
 # env (a bound of 3 does not), and an env step on an H200 takes 54 instead of 81 ms. Not for
 # binpick, whose contacts with the bin's walls need more.
-ARM_PUSH_PHYSICS = {"mjx": Physics(0.002, 25, {"opt.iterations": 6, "opt.ls_iterations": 6})}
+ARM_PUSH_PHYSICS = {"mjx": dataclasses.replace(ARM_PHYSICS["mjx"],
+                                               opt={**ARM_PHYSICS["mjx"].opt, "opt.ls_iterations": 6})}
 # Panda kinematics and inertials: (name, pos, quat, mass, com, fullinertia, range); range None
 # leaves the joint unlimited, as the task's simulated model has it (README.md says why).
 PANDA_LINKS = (
