@@ -174,18 +174,20 @@ class Args:
     recent NVIDIA GPUs), float32 = full float32, bf16 = inputs rounded to bfloat16 and summed in
     float32 (speed only; rounds differently, so it needs a learning check before any default).
     The physics and --energy-matmul's logits keep their own. A CPU computes float32 under each"""
-    concurrent_kernels: bool = True
+    concurrent_kernels: Literal["auto", "on", "off"] = "auto"
     """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side
     (xla_gpu_command_buffer_scheduling_mode CONCURRENT) instead of one after another (LHS, XLA's
-    default, which --no-concurrent-kernels keeps). The same kernels, so the same numbers (speed
-    only: an HCRL update 26% faster on an H100, its outputs bit for bit LHS's). No effect on a CPU"""
+    default, which off keeps). The same kernels, so the same numbers (speed only: an HCRL update
+    26% faster on an H100, its outputs bit for bit LHS's). auto = off for brax's generalized
+    pipeline (the pushers' physics), whose env step it slows more than it speeds the updates (a
+    pusher's HCRL training step 6% slower on an H100), on for the rest. No effect on a CPU"""
     graph_loops: Literal["auto", "on", "off"] = "auto"
     """GPU: while loops and conditionals (the update scan, the collect's unroll, a solver's
     iterations) run inside the command buffers too, instead of the host launching each trip's
     graph (off keeps XLA's default command types). The same kernels, so the same numbers (speed
-    only). auto = off for MJX, whose solver loops until a tolerance is met, on for the rest:
-    on an H200 a CRL training step of ant on spring took 13% less time with them, a 1M-step
-    HCRL run on MJX trained 4% slower. No effect on a CPU"""
+    only). auto = off for MJX, whose solver loops until a tolerance is met, and for generalized
+    (as --concurrent-kernels), on for the rest: on an H200 a CRL training step of ant on spring
+    took 13% less time with them, a 1M-step HCRL run on MJX trained 4% slower. No effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
@@ -236,11 +238,9 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     errors += baseline_errors(args) + shape_errors(args) + run_errors(args) + task_errors(args, env)
     if errors:
         raise ValueError("invalid arguments:\n  " + "\n  ".join(errors))
-    # "auto" resolved once, here: the physics the env was built with, loops as graphs on it, the
-    # family's energy
-    args = dataclasses.replace(args, backend=env.backend)
-    if args.graph_loops == "auto":
-        args = dataclasses.replace(args, graph_loops=default_graph_loops(env.backend))
+    # "auto" resolved once, here: the physics the env was built with, the GPU options measured
+    # fastest on it, the family's energy
+    args = with_gpu_defaults(dataclasses.replace(args, backend=env.backend))
     if args.energy == "auto" and args.algo not in BASELINES:
         args = dataclasses.replace(args, energy=env.energy)
     return args
@@ -2026,23 +2026,31 @@ GRAPH_LOOPS = {"xla_gpu_enable_command_buffer":
                "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"}
 
 
+# The physics on which each option, measured in a whole training step, costs more than it saves.
 # MJX's solver loops until a tolerance is met, so inside a graph each trip is a conditional node
 # that the GPU decides: an MJX ant training step took 4% longer so on an H200, though the update
-# scan in the same program gains from it. brax's pipelines loop a fixed number of times (the
-# generalized one's solver too: jaxopt runs it as a scan of all its iterations, masked once done).
-GRAPH_LOOPS_OFF_BY_DEFAULT = ("mjx",)
+# scan in the same program gains from it. brax's generalized pipeline steps a pusher 1.3-1.5x
+# slower under either option, timed alone (the same kernels, launched slower; the profile does not
+# say why), and on an H100 a pusher's HCRL training step took 997 ms with both and 940 ms with
+# neither: the collect 831 against 685 ms outweighs the updates' 196 against 270 us each (reacher,
+# generalized too with a lighter step, is not timed so). On the arms (MJX) the concurrent schedule
+# made the step 1.16x faster; spring gains from both.
+GPU_OPTIONS_OFF_BY_DEFAULT = {"concurrent_kernels": ("generalized",), "graph_loops": ("mjx", "generalized")}
 
 
-def default_graph_loops(backend: str) -> str:
-    """What --graph-loops auto means on this physics."""
-    return "off" if backend in GRAPH_LOOPS_OFF_BY_DEFAULT else "on"
+def with_gpu_defaults(args: Args) -> Args:
+    """args with --concurrent-kernels and --graph-loops auto resolved for args.backend's physics."""
+    return dataclasses.replace(args, **{flag: "off" if args.backend in off_on else "on"
+                                        for flag, off_on in GPU_OPTIONS_OFF_BY_DEFAULT.items()
+                                        if getattr(args, flag) == "auto"})
 
 
 def gpu_compiler_options(args: Args) -> Optional[Dict[str, Any]]:
     """The command buffers' options that --concurrent-kernels and --graph-loops ask for, or None."""
-    if args.graph_loops == "auto":
-        raise ValueError("--graph-loops auto depends on the physics: validate(args, env) resolves it")
-    return {**(CONCURRENT_KERNELS if args.concurrent_kernels else {}),
+    for flag in GPU_OPTIONS_OFF_BY_DEFAULT:
+        if getattr(args, flag) == "auto":
+            raise ValueError(f"{cli_flag(flag)} auto depends on the physics: validate(args, env) resolves it")
+    return {**(CONCURRENT_KERNELS if args.concurrent_kernels == "on" else {}),
             **(GRAPH_LOOPS if args.graph_loops == "on" else {})} or None
 
 
@@ -2325,8 +2333,9 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
 # 2026-12-24: --pallas-mlp's fused MLPs were 3.2x slower on an H100; --seed-chains' per-seed
 # chains of kernels made a 5-seed update 2.7x slower on an H200
 REMOVED_FLAGS = {"pallas_mlp": False, "seed_chains": False}
-# older runs' saved values in today's names: a --graph-loops saved as a bool means on or off
-RENAMED_VALUES = {"graph_loops": {True: "on", False: "off"}}
+# older runs' saved values in today's names: a --graph-loops or --concurrent-kernels saved as a
+# bool means on or off
+RENAMED_VALUES = {"graph_loops": {True: "on", False: "off"}, "concurrent_kernels": {True: "on", False: "off"}}
 
 
 def saved_flags(flags: Dict[str, Any]) -> Dict[str, Any]:

@@ -1719,7 +1719,7 @@ def test_the_runs_clock_starts_where_main_began(tmp_path_factory, before):
 
 
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])
-@pytest.mark.parametrize("concurrent,loops", [(True, "auto"), (False, "on"), (True, "off"), (False, "off")])
+@pytest.mark.parametrize("concurrent,loops", [("auto", "auto"), ("off", "on"), ("on", "off"), ("off", "off")])
 def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, backend, concurrent, loops):
     """init, prefill, the epoch and evaluate each get cpu_compiler_options() (the older fusion
     emitters: an arm's prefill at 2 seeds compiles in seconds, not over an hour) when the backend
@@ -1728,10 +1728,10 @@ def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, ba
     and value), each dropped by its flag, and no options at all with both off; throughput.py's
     env-only ceiling gets what a default run's programs get. Traced only: jax.jit is replaced by
     a recorder."""
-    off = (() if concurrent else ("--no-concurrent-kernels",)) + ("--graph-loops", loops)
-    args, train, _, _ = nets_and_batch(("--num-seeds", "2", *off))
-    assert args.backend == "analytic" and args.graph_loops == ("on" if loops == "auto" else loops)
-    loops = loops != "off"
+    args, train, _, _ = nets_and_batch(("--num-seeds", "2", "--concurrent-kernels", concurrent, "--graph-loops", loops))
+    on = lambda flag: "on" if flag == "auto" else flag  # noqa: E731
+    assert args.backend == "analytic" and (args.concurrent_kernels, args.graph_loops) == (on(concurrent), on(loops))
+    concurrent, loops = concurrent != "off", loops != "off"
     gpu = {**(hcrl.CONCURRENT_KERNELS if concurrent else {}), **(hcrl.GRAPH_LOOPS if loops else {})}
     want = hcrl.cpu_compiler_options() if backend == "cpu" else (gpu or None)
     if loops:  # a loop nest joins a graph only with both loop kinds, beside the usual kernels
@@ -1747,25 +1747,29 @@ def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, ba
 
 
 @pytest.mark.parametrize("physics", envs.BACKENDS)
-def test_graph_loops_auto_is_off_exactly_where_a_solver_loops_to_a_tolerance(monkeypatch, physics):
-    """validate() resolves --graph-loops auto by the env's physics: off for MJX (its solver's
-    while loop stops on a tolerance, so each trip would be a conditional node in the graph: an
-    MJX step was measured slower so), on for brax's pipelines (loops of fixed trip counts), and the
-    env-only ceiling of that physics compiles as such a run does; on and off are kept whatever
-    the physics, and compiler options are never asked of an unresolved auto (a GPU's options
-    would then depend on whoever resolved it)."""
+def test_gpu_options_auto_are_off_exactly_where_they_slowed_that_physics(monkeypatch, physics):
+    """validate() resolves --graph-loops and --concurrent-kernels auto by the env's physics, as
+    measured in training steps: loops off for MJX (its solver's while loop stops on a tolerance, so
+    each trip would be a conditional node in the graph) and for generalized, the concurrent
+    schedule off for generalized only (a pusher's env step 1.3x slower under either option), both
+    on for spring and positional; the env-only ceiling of that physics compiles as such a run
+    does; on and off are kept whatever the physics, and compiler options are never asked of an
+    unresolved auto (a GPU's options would then depend on whoever resolved it)."""
     env = envs.make_env("ant", backend=physics)
     auto = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics]), env)
-    assert auto.backend == physics and auto.graph_loops == ("off" if physics == "mjx" else "on")
-    assert hcrl.default_graph_loops(physics) == auto.graph_loops
+    assert auto.backend == physics and auto.graph_loops == ("off" if physics in ("mjx", "generalized") else "on")
+    assert auto.concurrent_kernels == ("off" if physics == "generalized" else "on")
+    assert hcrl.with_gpu_defaults(hcrl.Args(backend=physics)) == hcrl.Args(
+        backend=physics, graph_loops=auto.graph_loops, concurrent_kernels=auto.concurrent_kernels)
     monkeypatch.setattr(hcrl.jax, "default_backend", lambda: "gpu")
     assert benchmark("throughput").training_options(physics) == hcrl.compiler_options(auto)
-    for chosen in ("on", "off"):
-        args = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics, "--graph-loops", chosen]), env)
-        assert args.graph_loops == chosen
-        assert (hcrl.GRAPH_LOOPS.items() <= (hcrl.gpu_compiler_options(args) or {}).items()) == (chosen == "on")
-    with pytest.raises(ValueError, match="--graph-loops auto"):
-        hcrl.gpu_compiler_options(dataclasses.replace(auto, graph_loops="auto"))
+    for flag, option in [("graph_loops", hcrl.GRAPH_LOOPS), ("concurrent_kernels", hcrl.CONCURRENT_KERNELS)]:
+        for chosen in ("on", "off"):
+            args = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics, hcrl.cli_flag(flag), chosen]), env)
+            assert getattr(args, flag) == chosen
+            assert (option.items() <= (hcrl.gpu_compiler_options(args) or {}).items()) == (chosen == "on")
+        with pytest.raises(ValueError, match=f"{hcrl.cli_flag(flag)} auto"):
+            hcrl.gpu_compiler_options(dataclasses.replace(auto, **{flag: "auto"}))
 
 
 def test_cpu_options_are_the_older_emitters_exactly_where_xla_has_them(monkeypatch):
@@ -2271,20 +2275,23 @@ def test_a_run_saved_with_a_removed_flag_resumes_only_at_its_harmless_value(stra
     assert hcrl.args_of_run({**config, **removed}) == hcrl.args_of_run(config) == hcrl.Args(**config)
 
 
-def test_a_run_saved_with_graph_loops_as_a_bool_resumes_as_on_or_off(straight, tmp_path):
-    """--graph-loops was a bool before auto: a checkpoint saved with true or false resumes as on
-    or off (the flags pass, so the plan refuses this complete run), and conflicts, naming the
-    flag, with the other value given on the command line; summary.json's config is read the same way."""
+@pytest.mark.parametrize("flag", ["graph_loops", "concurrent_kernels"])
+def test_a_run_saved_with_a_gpu_option_as_a_bool_resumes_as_on_or_off(straight, tmp_path, flag):
+    """--graph-loops and --concurrent-kernels were bools before auto: a checkpoint saved with true
+    or false resumes as on or off (the flags pass, so the plan refuses this complete run), and
+    conflicts, naming the flag, with the other value given on the command line; summary.json's
+    config is read the same way."""
     _, manifest, saved_with = saved_by_an_older_hcrl(straight, tmp_path)
-    assert manifest["flags"]["graph_loops"] == "auto"  # saved as given, resolved by each start
+    assert manifest["flags"][flag] == "auto"  # saved as given, resolved by each start
+    cli = hcrl.cli_flag(flag)
     for saved, name, other in [(True, "on", "off"), (False, "off", "on")]:
-        resume = saved_with(graph_loops=saved)
-        assert hcrl.parse_args(resume).graph_loops == name
+        resume = saved_with(**{flag: saved})
+        assert getattr(hcrl.parse_args(resume), flag) == name
         with pytest.raises(ValueError, match="pass a larger --total-env-steps to extend it"):
             hcrl.main(hcrl.parse_args(resume))
-        with pytest.raises(ValueError, match=f"--graph-loops {other} conflicts with the run's --graph-loops {name}"):
-            hcrl.main(hcrl.parse_args([*resume, "--graph-loops", other]))
-        assert hcrl.args_of_run({"graph_loops": saved}) == hcrl.Args(graph_loops=name)
+        with pytest.raises(ValueError, match=f"{cli} {other} conflicts with the run's {cli} {name}"):
+            hcrl.main(hcrl.parse_args([*resume, cli, other]))
+        assert hcrl.args_of_run({flag: saved}) == hcrl.Args(**{flag: name})
 
 
 def test_a_resumed_log_that_gains_a_metric_keeps_its_file_s_columns(tmp_path, capsys):

@@ -58,7 +58,8 @@
 #                   on the four tasks under hcrl.py's options, and on the easy ones under XLA's
 #                   defaults too (§14d: generalized's env step is slower under both options):
 #                   manip_train_{pusher_easy,pusher_easy_xla,arm_push_easy,arm_push_easy_xla,
-#                   pusher_hard,arm_push_hard}.json (UB_SECONDS, default 540; UB_ONLY picks)
+#                   pusher_hard,arm_push_hard,reacher,reacher_xla}.json (UB_SECONDS, default 540;
+#                   UB_ONLY picks; the first six ran on 2026-12-25, BENCHMARKS §14k)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -88,13 +89,12 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-24's late calls ran #21's bf16 rows, §29c, #20's CRL
-#                   on ant_u_maze_room and #18's env-only times, §14i): #18's training steps,
-#                   STAGE=manip_train UB_SECONDS=540 (pusher_easy, pusher_easy_xla, arm_push_easy:
-#                   about 500 s), then UB_ONLY="pusher_hard arm_push_hard arm_push_easy_xla"
-#                   STAGE=manip_train, which decide hcrl.py's options on generalized (§14i); then
-#                   #20's fixed-sampling rows, ROWS="*__hcrl_fixed" STAGE=reproduce BUDGET=545
-#                   (--calls 2 then --calls 1 on one warm machine); then --energy-matmul's learning
+#                   Next (the queue; 2026-12-25's calls ran #18's training steps, §14k): #20's
+#                   fixed-sampling rows, ROWS="*__hcrl_fixed" STAGE=reproduce BUDGET=545
+#                   (--calls 2 then --calls 1 on one warm machine); then reacher's balance of the
+#                   options on generalized, UB_ONLY="reacher reacher_xla" STAGE=manip_train
+#                   UB_SECONDS=300 (hcrl.py leaves both off on generalized from the pushers' rows);
+#                   then --energy-matmul's learning
 #                   row, ROWS=ant__hcrl_energy_matmul STAGE=reproduce (one call: the flag cuts a
 #                   five-seed step 11.7%, §29a, so if it learns as the plain energy does, every later
 #                   row is cheaper; bf16 buys nothing, §29c); then the rest of the reproduction.
@@ -105,7 +105,7 @@
 #                   beside ours from UTREE (default: this tree; a `git archive` of another commit in
 #                   .trees/NAME with its COMMIT file, carried), one run per item of SBS (default
 #                   below): anchor:BACKEND, or ALGO:BACKEND[:bf16][:noat][:lhs][:noloops][:loops][:det][:sN] (N seeds;
-#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --no-concurrent-kernels; noloops: --graph-loops off;
+#                   noat: XLA's GEMM autotuning off, for compile time; lhs: --concurrent-kernels off; noloops: --graph-loops off;
 #                   loops: --graph-loops on, where auto leaves them off (MJX);
 #                   det: XLA's deterministic GPU ops, so that two runs of one seed agree to the bit);
 #                   every run's files in sbs.tar, re-made after each run (a cut call keeps what ran)
@@ -229,7 +229,10 @@ manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--com
   UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy --algos hcrl $cc $arm
   TP_ENV=pusher_hard tp pusher_hard --algos hcrl $cc $loops
   UB_ROW_S=320 TP_ENV=arm_push_hard tp arm_push_hard --algos hcrl $cc $arm
-  UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy_xla --algos hcrl $arm ;;
+  UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy_xla --algos hcrl $arm
+  # reacher is generalized too, with a lighter env step, so that its balance may be the other way
+  TP_ENV=reacher tp reacher --algos hcrl $cc $loops
+  TP_ENV=reacher tp reacher_xla --algos hcrl ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
     2>&1 | grep -v "^$" ;;
@@ -249,7 +252,7 @@ side_by_side) ut=${UTREE:-.}; mkdir -p "$OUT/sbs"
     else
       flags=(--env ant --energy norm --algo "$algo" --backend "$backend" --seed 1 --total-env-steps 1000000 --num-evals 5)
       for m in ${mods//:/ }; do case $m in
-        s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--no-concurrent-kernels) ;; noloops) flags+=(--graph-loops off) ;; loops) flags+=(--graph-loops on) ;;
+        s*) flags+=(--num-seeds "${m#s}") ;; lhs) flags+=(--concurrent-kernels off) ;; noloops) flags+=(--graph-loops off) ;; loops) flags+=(--graph-loops on) ;;
         bf16) flags+=(--matmul-precision bf16) ;; noat) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" ;;
         det) export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_deterministic_ops=true" ;; *) echo "side_by_side: unknown $m"; exit 2 ;;
       esac; done

@@ -429,10 +429,12 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
     # not timed: the physics of ant and ant_u_maze, with a goal code read from the target's position
     "ant_region": 363_745 * SPRING_X, "ant_u_maze_room": MAZES_1024["ant_u_maze"],
     "reacher": 223_613, "cheetah": 39_005,
-    "pusher_easy": 53_537, "pusher_hard": 53_235,
-    # the arms' line search of 12 then; at today's 6 arm_push_hard's env step at 256 envs is 1.51x
-    # (an H200, BENCHMARKS.md §14i), taken as the same at 1024 envs
-    "arm_push_easy": 6_412 * 1.51, "arm_push_hard": 6_919 * 1.51}
+    # the pushers and the push arms run one seed a group (256 envs), on physics other than §1c's
+    # (generalized, not MJX; line search 6, not 12): their env-only figures at 256 envs under the
+    # options hcrl.py compiles them with, on an H100 (BENCHMARKS.md §14d, §14k). Their HCRL training
+    # steps there (§14k: 16,887 and 5,455 env steps/s) put one seed at about 1,000 and 3,900 s
+    "pusher_easy": 27_732, "pusher_hard": 27_732 * 26_324 / 26_933,  # hard: easy x their H200 ratio, §14i
+    "arm_push_easy": 5_302, "arm_push_hard": 5_302 * 4_744 / 4_612}  # hard: its H200 ls 6 / easy's H100 ls 6
 PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
 _HCRL_FIXED, _HCRL_SEED = 298.0, 72.2  # the LHS fit of ant__hcrl's groups above
 _HCRL_UPDATE = _HCRL_SEED - PHYSICS_S["ant"]

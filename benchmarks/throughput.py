@@ -36,9 +36,10 @@ import hcrl  # noqa: E402
 def training_options(physics):
     """The compiler options a default hcrl.py run on this physics gives its programs on this
     backend, so that the env-only ceiling compiles as the training it bounds does (on a GPU: the
-    command buffers' concurrent schedule, and loops as graphs where --graph-loops auto puts them;
-    under XLA's defaults the ceiling ran slower than the training's own collect)."""
-    return hcrl.compiler_options(hcrl.Args(backend=physics, graph_loops=hcrl.default_graph_loops(physics)))
+    command buffers' concurrent schedule and loops as graphs where --concurrent-kernels and
+    --graph-loops auto put them; under XLA's defaults an ant ceiling ran slower than the
+    training's own collect)."""
+    return hcrl.compiler_options(hcrl.with_gpu_defaults(hcrl.Args(backend=physics)))
 
 
 def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, env=None, options=None):
