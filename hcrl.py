@@ -2040,8 +2040,8 @@ GPU_OPTIONS_OFF_BY_DEFAULT = {"concurrent_kernels": ("generalized",), "graph_loo
 
 def with_gpu_defaults(args: Args) -> Args:
     """args with --concurrent-kernels and --graph-loops auto resolved for args.backend's physics."""
-    return dataclasses.replace(args, **{flag: "off" if args.backend in off_on else "on"
-                                        for flag, off_on in GPU_OPTIONS_OFF_BY_DEFAULT.items()
+    return dataclasses.replace(args, **{flag: "off" if args.backend in off_for else "on"
+                                        for flag, off_for in GPU_OPTIONS_OFF_BY_DEFAULT.items()
                                         if getattr(args, flag) == "auto"})
 
 

@@ -187,8 +187,8 @@ HCRL_MUTANTS = {
     "concurrent_on_generalized": ("--concurrent-kernels auto on for generalized too",
                                   '{"concurrent_kernels": ("generalized",),', '{"concurrent_kernels": (),'),
     "gpu_defaults_inverted": ("auto resolves on where it should be off, and off where on",
-                              '**{flag: "off" if args.backend in off_on else "on"',
-                              '**{flag: "on" if args.backend in off_on else "off"'),
+                              '**{flag: "off" if args.backend in off_for else "on"',
+                              '**{flag: "on" if args.backend in off_for else "off"'),
     "graph_loops_by_spring": ("the GPU options' auto resolved for spring whatever the physics",
                               "args = with_gpu_defaults(dataclasses.replace(args, backend=env.backend))",
                               'args = dataclasses.replace(with_gpu_defaults(dataclasses.replace(args, backend="spring")), '
