@@ -2333,9 +2333,9 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
 # 2026-12-24: --pallas-mlp's fused MLPs were 3.2x slower on an H100; --seed-chains' per-seed
 # chains of kernels made a 5-seed update 2.7x slower on an H200
 REMOVED_FLAGS = {"pallas_mlp": False, "seed_chains": False}
-# older runs' saved values in today's names: a --graph-loops or --concurrent-kernels saved as a
-# bool means on or off
-RENAMED_VALUES = {"graph_loops": {True: "on", False: "off"}, "concurrent_kernels": {True: "on", False: "off"}}
+# older runs' saved values in today's names: the GPU options were bools before auto, so a saved
+# true or false means on or off
+RENAMED_VALUES = dict.fromkeys(GPU_OPTIONS_OFF_BY_DEFAULT, {True: "on", False: "off"})
 
 
 def saved_flags(flags: Dict[str, Any]) -> Dict[str, Any]:

@@ -46,8 +46,8 @@
 #                   §14d; and the speed of §14e's other substep splits): env_profile_gpu.jsonl;
 #                   BUDGET (default 540) seconds, what is left then skipped; VARIANTS picks some of
 #                   them (env_profile.py's --variants, TASK@VARIANT for one task). hcrl.py's programs
-#                   get its `concurrent` variant by default on MJX, `cmdbuf_concurrent` on brax's
-#                   pipelines, generalized included (--graph-loops auto). Ran 2026-12-24 (§14d): the
+#                   get its `concurrent` variant by default on MJX, `cmdbuf_concurrent` on spring and
+#                   positional, `default` (XLA's) on generalized since §14k (the options' auto). Ran 2026-12-24 (§14d): the
 #                   readings of all 22 workers came back, the timing of one; env_time times them
 #   STAGE=env_time  #18: the env-only speed alone (env_profile.py --time-only: no probe, no HLO
 #                   readings, one compile a variant) of pusher_easy, pusher_hard (generalized and
@@ -218,9 +218,9 @@ env_time) python3 benchmarks/env_profile.py pusher_easy pusher_hard arm_push_eas
     2>&1 | grep -v "^[{]" ;;
 manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
   loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
-  # hcrl.py's options on each physics (concurrent; loops as graphs on brax's pipelines, not on MJX),
-  # each row also timing its updates under XLA's defaults; the collect under XLA's defaults in a row
-  # of its own (a generalized env step is slower under both options: BENCHMARKS §14d)
+  # the concurrent schedule on each physics, with loops as graphs on generalized (hcrl.py's options
+  # there until §14k), each row also timing its updates under XLA's defaults; the whole step under
+  # XLA's defaults (hcrl.py's on generalized since §14k) in the *_xla rows
   # An arm's env step is 55-90 ms (line search 6 or 12, §14j): 2 prefill unrolls, not 17 (the same programs, 85 s sooner), and
   # about 250 s a row (two compiles of its collect, 12 timed unrolls)
   arm="--prefill-unrolls 2"
