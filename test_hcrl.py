@@ -564,6 +564,27 @@ def test_update_follows_algorithm_1s_order(flags):
         assert diff > 1e-3, stale  # the test can tell the orders apart
 
 
+@pytest.mark.parametrize("flags", [[], ["--goal-sampling", "fixed"]])
+def test_only_hindsight_sampling_lets_the_update_see_which_goal_was_achieved(flags):
+    """Under --goal-sampling fixed no loss reads the hindsight goal b.g (what s_{t'} achieved):
+    stage 1 pairs (s, a) with future states, stage 2 and the actor the commanded goal. So the
+    update cannot tell a trajectory that reached its goal from one that did not (REPRODUCTION.md's
+    abstract-goal verdict rests on this); under future sampling b.g moves every part but the
+    stage-1 state encoder psi2, which never sees a goal."""
+    _, train, ts, b = nets_and_batch(flags)
+    update = jax.jit(train.update)
+    key = jax.random.PRNGKey(3)
+    (params, _), _ = update((ts.params, ts.opt), (b, key))
+    (moved, _), _ = update((ts.params, ts.opt), (b._replace(g=b.g[::-1] + 1.0), key))
+    diffs = {name: max(float(jnp.abs(x - y).max()) for x, y in zip(jax.tree.leaves(p), jax.tree.leaves(q)))
+             for name, p, q in [*((n, params["critic"][n], moved["critic"][n]) for n in params["critic"]),
+                                ("actor", params["actor"], moved["actor"])]}
+    if flags:
+        assert all(d == 0 for d in diffs.values()), diffs
+    else:
+        assert diffs.pop("psi2") == 0 and all(d > 1e-6 for d in diffs.values()), diffs
+
+
 def filled_buffer(train, ts, unrolls=3):
     return train.prefill(ts, unrolls)
 
