@@ -178,15 +178,16 @@ class Args:
     """GPU: XLA's command buffers (CUDA graphs) run independent kernels side by side
     (xla_gpu_command_buffer_scheduling_mode CONCURRENT) instead of one after another (LHS, XLA's
     default, which off keeps). The same kernels, so the same numbers (speed only: an HCRL update
-    26% faster on an H100, its outputs bit for bit LHS's). auto = off for brax's generalized
-    pipeline (the pushers' physics), whose env step it slows more than it speeds the updates (a
-    pusher's HCRL training step 6% slower on an H100), on for the rest. No effect on a CPU"""
+    26% faster on an H100, its outputs bit for bit LHS's). auto = off for the pushers on brax's
+    generalized pipeline, whose env step it slows more than it speeds the updates (a pusher's HCRL
+    training step 6% slower on an H100), on for the rest (reacher's step on generalized 1.53x
+    faster with both options on an H200). No effect on a CPU"""
     graph_loops: Literal["auto", "on", "off"] = "auto"
     """GPU: while loops and conditionals (the update scan, the collect's unroll, a solver's
     iterations) run inside the command buffers too, instead of the host launching each trip's
     graph (off keeps XLA's default command types). The same kernels, so the same numbers (speed
-    only). auto = off for MJX, whose solver loops until a tolerance is met, and for generalized
-    (as --concurrent-kernels), on for the rest: on an H200 a CRL training step of ant on spring
+    only). auto = off for MJX, whose solver loops until a tolerance is met, and for the pushers on
+    generalized (as --concurrent-kernels), on for the rest: on an H200 a CRL training step of ant on spring
     took 13% less time with them, a 1M-step HCRL run on MJX trained 4% slower. No effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
@@ -239,7 +240,7 @@ def validate(args: Args, env: envs_lib.GoalEnv) -> Args:
     if errors:
         raise ValueError("invalid arguments:\n  " + "\n  ".join(errors))
     # "auto" resolved once, here: the physics the env was built with, the GPU options measured
-    # fastest on it, the family's energy
+    # fastest for this task on it, the family's energy
     args = with_gpu_defaults(dataclasses.replace(args, backend=env.backend))
     if args.energy == "auto" and args.algo not in BASELINES:
         args = dataclasses.replace(args, energy=env.energy)
@@ -2026,30 +2027,35 @@ GRAPH_LOOPS = {"xla_gpu_enable_command_buffer":
                "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL"}
 
 
-# The physics on which each option, measured in a whole training step, costs more than it saves.
+# Where each option, measured in a whole training step, costs more than it saves: by physics, and
+# by task where one task of a physics was measured the other way.
 # MJX's solver loops until a tolerance is met, so inside a graph each trip is a conditional node
 # that the GPU decides: an MJX ant training step took 4% longer so on an H200, though the update
 # scan in the same program gains from it. brax's generalized pipeline steps a pusher 1.3-1.5x
 # slower under either option, timed alone (the same kernels, launched slower; the profile does not
 # say why), and on an H100 a pusher's HCRL training step took 997 ms with both and 940 ms with
-# neither: the collect 831 against 685 ms outweighs the updates' 196 against 270 us each (reacher,
-# generalized too with a lighter step, is not timed so). On the arms (MJX) the concurrent schedule
-# made the step 1.16x faster; spring gains from both.
-GPU_OPTIONS_OFF_BY_DEFAULT = {"concurrent_kernels": ("generalized",), "graph_loops": ("mjx", "generalized")}
+# neither: the collect 831 against 685 ms outweighs the updates' 196 against 270 us each. reacher,
+# generalized too, goes the other way: on an H200 its step took 853 ms with both and 1309 ms with
+# neither, the collect itself faster with them (698 against 1114 ms). On the arms (MJX) the
+# concurrent schedule made the step 1.16x faster; spring gains from both.
+GPU_OPTIONS = ("concurrent_kernels", "graph_loops")
+GPU_OPTIONS_OFF_BY_DEFAULT = {"mjx": ("graph_loops",), "generalized": ("concurrent_kernels", "graph_loops"),
+                              ("reacher", "generalized"): ()}
 
 
 def with_gpu_defaults(args: Args) -> Args:
-    """args with --concurrent-kernels and --graph-loops auto resolved for args.backend's physics."""
-    return dataclasses.replace(args, **{flag: "off" if args.backend in off_for else "on"
-                                        for flag, off_for in GPU_OPTIONS_OFF_BY_DEFAULT.items()
-                                        if getattr(args, flag) == "auto"})
+    """args with --concurrent-kernels and --graph-loops auto resolved for args.env on args.backend's
+    physics: off where GPU_OPTIONS_OFF_BY_DEFAULT names them for that task, else for that physics."""
+    off = GPU_OPTIONS_OFF_BY_DEFAULT.get((args.env, args.backend), GPU_OPTIONS_OFF_BY_DEFAULT.get(args.backend, ()))
+    return dataclasses.replace(args, **{flag: "off" if flag in off else "on"
+                                        for flag in GPU_OPTIONS if getattr(args, flag) == "auto"})
 
 
 def gpu_compiler_options(args: Args) -> Optional[Dict[str, Any]]:
     """The command buffers' options that --concurrent-kernels and --graph-loops ask for, or None."""
-    for flag in GPU_OPTIONS_OFF_BY_DEFAULT:
+    for flag in GPU_OPTIONS:
         if getattr(args, flag) == "auto":
-            raise ValueError(f"{cli_flag(flag)} auto depends on the physics: validate(args, env) resolves it")
+            raise ValueError(f"{cli_flag(flag)} auto depends on the task and its physics: validate(args, env) resolves it")
     return {**(CONCURRENT_KERNELS if args.concurrent_kernels == "on" else {}),
             **(GRAPH_LOOPS if args.graph_loops == "on" else {})} or None
 
@@ -2335,7 +2341,7 @@ def finish(run: Run, ts: TrainState, reason: Optional[str], res, first_epoch: in
 REMOVED_FLAGS = {"pallas_mlp": False, "seed_chains": False}
 # older runs' saved values in today's names: the GPU options were bools before auto, so a saved
 # true or false means on or off
-RENAMED_VALUES = dict.fromkeys(GPU_OPTIONS_OFF_BY_DEFAULT, {True: "on", False: "off"})
+RENAMED_VALUES = dict.fromkeys(GPU_OPTIONS, {True: "on", False: "off"})
 
 
 def saved_flags(flags: Dict[str, Any]) -> Dict[str, Any]:

@@ -1764,29 +1764,37 @@ def test_run_programs_compile_with_the_cpu_options_on_a_cpu_only(monkeypatch, ba
     assert len(hcrl.jitted(train, args, hcrl.run_plan(args))) == len(seen) == 4
     assert seen == [want] * 4
     if concurrent and loops:  # the env-only ceiling compiles as a default run's programs do
-        assert benchmark("throughput").training_options(args.backend) == want
+        assert benchmark("throughput").training_options(args.env, args.backend) == want
 
 
-@pytest.mark.parametrize("physics", envs.BACKENDS)
-def test_gpu_options_auto_are_off_exactly_where_they_slowed_that_physics(monkeypatch, physics):
+@pytest.mark.parametrize("task,physics", [*(("ant", p) for p in envs.BACKENDS), ("reacher", "generalized"),
+                                          ("pusher_easy", "generalized"), ("reacher", "mjx")])
+def test_gpu_options_auto_are_off_exactly_where_they_slowed_that_task(monkeypatch, task, physics):
     """validate() resolves --graph-loops and --concurrent-kernels auto by the env's physics, as
-    measured in training steps: loops off for MJX (its solver's while loop stops on a tolerance, so
-    each trip would be a conditional node in the graph) and for generalized, the concurrent
-    schedule off for generalized only (a pusher's env step 1.3x slower under either option), both
-    on for spring and positional; the env-only ceiling of that physics compiles as such a run
-    does; on and off are kept whatever the physics, and compiler options are never asked of an
-    unresolved auto (a GPU's options would then depend on whoever resolved it)."""
+    measured in training steps, unless a task of that physics was measured the other way: loops
+    off for MJX (its solver's while loop stops on a tolerance, so each trip would be a conditional
+    node in the graph) and for generalized, the concurrent schedule off for generalized only (a
+    pusher's env step 1.3x slower under either option), both on for spring and positional, and
+    for reacher on generalized (its step 1.53x faster with both); reacher on MJX follows MJX. The
+    env-only ceiling of that task and physics compiles as such a run does; on and off are kept
+    whatever the physics, and compiler options are never asked of an unresolved auto (a GPU's
+    options would then depend on whoever resolved it). Only the task's name and physics are read:
+    the env is built as ant (the pusher's and reacher's builds are slow on a CPU)."""
     env = envs.make_env("ant", backend=physics)
-    auto = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics]), env)
-    assert auto.backend == physics and auto.graph_loops == ("off" if physics in ("mjx", "generalized") else "on")
-    assert auto.concurrent_kernels == ("off" if physics == "generalized" else "on")
-    assert hcrl.with_gpu_defaults(hcrl.Args(backend=physics)) == hcrl.Args(
-        backend=physics, graph_loops=auto.graph_loops, concurrent_kernels=auto.concurrent_kernels)
+    env.name = task
+    argv = [*TINY, "--env", task, "--backend", physics]
+    auto = hcrl.validate(parse(argv), env)
+    on_anyway = (task, physics) == ("reacher", "generalized")
+    assert auto.backend == physics and auto.env == task
+    assert auto.graph_loops == ("off" if physics in ("mjx", "generalized") and not on_anyway else "on")
+    assert auto.concurrent_kernels == ("off" if physics == "generalized" and not on_anyway else "on")
+    assert hcrl.with_gpu_defaults(hcrl.Args(env=task, backend=physics)) == hcrl.Args(
+        env=task, backend=physics, graph_loops=auto.graph_loops, concurrent_kernels=auto.concurrent_kernels)
     monkeypatch.setattr(hcrl.jax, "default_backend", lambda: "gpu")
-    assert benchmark("throughput").training_options(physics) == hcrl.compiler_options(auto)
+    assert benchmark("throughput").training_options(task, physics) == hcrl.compiler_options(auto)
     for flag, option in [("graph_loops", hcrl.GRAPH_LOOPS), ("concurrent_kernels", hcrl.CONCURRENT_KERNELS)]:
         for chosen in ("on", "off"):
-            args = hcrl.validate(parse([*TINY, "--env", "ant", "--backend", physics, hcrl.cli_flag(flag), chosen]), env)
+            args = hcrl.validate(parse([*argv, hcrl.cli_flag(flag), chosen]), env)
             assert getattr(args, flag) == chosen
             assert (option.items() <= (hcrl.gpu_compiler_options(args) or {}).items()) == (chosen == "on")
         with pytest.raises(ValueError, match=f"{hcrl.cli_flag(flag)} auto"):

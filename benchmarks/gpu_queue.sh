@@ -89,12 +89,8 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-25's calls ran #18's training steps, §14k): #20's
-#                   fixed-sampling rows, ROWS="*__hcrl_fixed" STAGE=reproduce BUDGET=545
-#                   (--calls 2 then --calls 1 on one warm machine); then reacher's balance of the
-#                   options on generalized, UB_ONLY="reacher reacher_xla" STAGE=manip_train
-#                   UB_SECONDS=300 (hcrl.py leaves both off on generalized from the pushers' rows);
-#                   then --energy-matmul's learning
+#                   Next (the queue; 2026-12-25's calls ran #20's fixed-sampling rows and reacher's
+#                   training step, §14k): --energy-matmul's learning
 #                   row, ROWS=ant__hcrl_energy_matmul STAGE=reproduce (one call: the flag cuts a
 #                   five-seed step 11.7%, §29a, so if it learns as the plain energy does, every later
 #                   row is cheaper; bf16 buys nothing, §29c); then the rest of the reproduction.
@@ -220,7 +216,7 @@ manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--com
   loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
   # the concurrent schedule on each physics, with loops as graphs on generalized (hcrl.py's options
   # there until §14k), each row also timing its updates under XLA's defaults; the whole step under
-  # XLA's defaults (hcrl.py's on generalized since §14k) in the *_xla rows
+  # XLA's defaults (hcrl.py's for the pushers since §14k) in the *_xla rows
   # An arm's env step is 55-90 ms (line search 6 or 12, §14j): 2 prefill unrolls, not 17 (the same programs, 85 s sooner), and
   # about 250 s a row (two compiles of its collect, 12 timed unrolls)
   arm="--prefill-unrolls 2"
@@ -230,7 +226,8 @@ manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--com
   TP_ENV=pusher_hard tp pusher_hard --algos hcrl $cc $loops
   UB_ROW_S=320 TP_ENV=arm_push_hard tp arm_push_hard --algos hcrl $cc $arm
   UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy_xla --algos hcrl $arm
-  # reacher is generalized too, with a lighter env step, so that its balance may be the other way
+  # reacher is generalized too, with a lighter env step: its balance went the other way (§14k), so
+  # hcrl.py keeps both options on for it
   TP_ENV=reacher tp reacher --algos hcrl $cc $loops
   TP_ENV=reacher tp reacher_xla --algos hcrl ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \

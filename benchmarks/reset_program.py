@@ -55,9 +55,9 @@ def emit(line):
             fh.write(json.dumps(line) + "\n")
 
 
-# what a default MJX run compiles its programs with on this backend (the command buffers' options on a GPU)
-options = training_options("mjx")
 for task in a.tasks.split(","):
+    # what a default MJX run of the task compiles its programs with here (the command buffers' options on a GPU)
+    options = training_options(task, "mjx")
     for init in a.inits.split(","):
         env = envs.make_env(task, backend="mjx")
         if init == "brax":  # an instance attribute shadows PhysicsGoalEnv.pipeline_init

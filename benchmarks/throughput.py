@@ -33,13 +33,13 @@ import envs  # noqa: E402
 import hcrl  # noqa: E402
 
 
-def training_options(physics):
-    """The compiler options a default hcrl.py run on this physics gives its programs on this
-    backend, so that the env-only ceiling compiles as the training it bounds does (on a GPU: the
+def training_options(task, physics):
+    """The compiler options a default hcrl.py run of this task on this physics gives its programs
+    on this backend, so that the env-only ceiling compiles as the training it bounds does (on a GPU: the
     command buffers' concurrent schedule and loops as graphs where --concurrent-kernels and
     --graph-loops auto put them; under XLA's defaults an ant ceiling ran slower than the
     training's own collect)."""
-    return hcrl.compiler_options(hcrl.with_gpu_defaults(hcrl.Args(backend=physics)))
+    return hcrl.compiler_options(hcrl.with_gpu_defaults(hcrl.Args(env=task, backend=physics)))
 
 
 def prepare_ceiling(env_name, backend, num_envs, unroll_length=62, episode_length=1000, env=None, options=None):
@@ -414,7 +414,7 @@ def main():
         """The compiled env-only rollout of one task at n envs, with a training run's options
         on its physics (or XLA's defaults)."""
         env = envs.make_env(name, backend=a.backend)
-        options = None if a.ceiling_xla_defaults else training_options(env.backend)
+        options = None if a.ceiling_xla_defaults else training_options(name, env.backend)
         return prepare_ceiling(name, env.backend, n, env=env, options=options)
 
     if a.sync_dir:  # a sweep worker: compile everything first, time when it is this worker's turn
