@@ -59,7 +59,8 @@
 #                   defaults too (§14d: generalized's env step is slower under both options):
 #                   manip_train_{pusher_easy,pusher_easy_xla,arm_push_easy,arm_push_easy_xla,
 #                   pusher_hard,arm_push_hard,reacher,reacher_xla}.json (UB_SECONDS, default 540;
-#                   UB_ONLY picks; the first six ran on 2026-12-25, BENCHMARKS §14k)
+#                   UB_ONLY picks; those eight ran on 2026-12-25, BENCHMARKS §14k), then five seeds at
+#                   once: manip_train_{reacher_s5,pusher_easy_xla_s5,arm_push_easy_s5}.json
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -90,7 +91,11 @@
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
 #                   Next (the queue; 2026-12-25's calls ran #20's fixed-sampling rows and reacher's
-#                   training step, §14k): --energy-matmul's learning
+#                   training step, §14k): what a seed beyond the first costs on the
+#                   manipulation tasks, UB_ONLY="reacher_s5 pusher_easy_xla_s5 arm_push_easy_s5"
+#                   STAGE=manip_train UB_SECONDS=540 (their rows run one seed a group, 5 x 1000-4500 s:
+#                   if five seeds at once cost far less than five, reproduce.py's groups grow; fig 9's
+#                   reacher rows first need it); then --energy-matmul's learning
 #                   row, ROWS=ant__hcrl_energy_matmul STAGE=reproduce (one call: the flag cuts a
 #                   five-seed step 11.7%, §29a, so if it learns as the plain energy does, every later
 #                   row is cheaper; bf16 buys nothing, §29c); then the rest of the reproduction.
@@ -229,7 +234,14 @@ manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--com
   # reacher is generalized too, with a lighter env step: its balance went the other way (§14k), so
   # hcrl.py keeps both options on for it
   TP_ENV=reacher tp reacher --algos hcrl $cc $loops
-  TP_ENV=reacher tp reacher_xla --algos hcrl ;;
+  TP_ENV=reacher tp reacher_xla --algos hcrl
+  # five seeds at once, as reproduce.py's groups train them, under hcrl.py's options for each task:
+  # what a seed costs beyond the first on generalized and on an arm, whose groups are one seed
+  # each (reproduce.py's CEILING_1024) while their steps are launch-bound (a group of 5 may cost
+  # far less than 5 groups of 1)
+  TP_ENV=reacher tp reacher_s5 --algos hcrl $cc $loops --num-seeds 5
+  TP_ENV=pusher_easy tp pusher_easy_xla_s5 --algos hcrl --num-seeds 5
+  UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy_s5 --algos hcrl $cc $arm --num-seeds 5 ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
     2>&1 | grep -v "^$" ;;
