@@ -187,8 +187,9 @@ class Args:
     iterations) run inside the command buffers too, instead of the host launching each trip's
     graph (off keeps XLA's default command types). The same kernels, so the same numbers (speed
     only). auto = off for MJX, whose solver loops until a tolerance is met, and for the pushers on
-    generalized (as --concurrent-kernels), on for the rest: on an H200 a CRL training step of ant on spring
-    took 13% less time with them, a 1M-step HCRL run on MJX trained 4% slower. No effect on a CPU"""
+    generalized (as --concurrent-kernels), on for the rest: on an H200 a CRL training step of ant
+    on spring took 13% less time with them, a 1M-step HCRL run on MJX trained 4% slower. No
+    effect on a CPU"""
     metrics_every_update: bool = False
     """log each training step's metrics as the mean over all its updates, not as its last
     update's (computing them in every update makes each update slower)"""
