@@ -1506,6 +1506,29 @@ def test_reproduce_groups_fit_their_calls():
     assert "left in this call" in R.fits(whole, work, est + R.STARTUP_S - later - 1.0, False, 2)
 
 
+def test_reproduce_timed_tasks_cost_less_per_seed_in_bigger_groups():
+    """On the tasks whose training steps were timed at one seed and at five, a group's estimate
+    grows with its seeds, by less than a group of one each time (the timed steps' shared part is
+    paid once), and at one and five seeds HCRL's training and evaluation are the timed steps'.
+    Every row of the manipulation and simple tasks has an estimate."""
+    R = benchmark("reproduce")
+    table = R.TABLES["paper"]()
+    assert all(R.estimate_s(r, 1) is not None for r in table.rows if r.task in R.PUSH_ARM + R.SIMPLE)
+    rows = [r for r in table.rows if r.task in R.TIMED_STEPS_S and R.estimate_s(r, 1) is not None]
+    assert {r.task for r in rows} == set(R.TIMED_STEPS_S) and {"hcrl", "crl", "sac"} <= {r.algo for r in rows}
+    for row in rows:
+        est = [R.estimate_s(row, k) for k in range(1, row.seeds + 1)]
+        one = est[0] - R.FIXED_S[row.algo]
+        for k in range(1, len(est)):
+            assert est[k - 1] < est[k] < est[k - 1] + one, (row.id, est)
+    for row in (r for r in rows if r.algo == "hcrl"):
+        for k in (1, 5):
+            collect, step = R.TIMED_STEPS_S[row.task][k]
+            steps = 10_110_464 / (256 * 62)
+            want = R.FIXED_S["hcrl"] + steps * step + 10_240_000 / (256 * 62) * collect
+            assert R.estimate_s(row, k) == pytest.approx(want * row.total / R.DEFAULT_TOTAL), (row.id, k)
+
+
 def test_reproduce_takes_a_group_held_on_this_machine_first(tmp_path):
     """A group whose checkpoint WORK holds goes before every other, whatever its row's place in the
     table; a group whose run left no checkpoint (died before its first) keeps its place, and the

@@ -60,7 +60,8 @@
 #                   manip_train_{pusher_easy,pusher_easy_xla,arm_push_easy,arm_push_easy_xla,
 #                   pusher_hard,arm_push_hard,reacher,reacher_xla}.json (UB_SECONDS, default 540;
 #                   UB_ONLY picks; those eight ran on 2026-12-25, BENCHMARKS §14k), then five seeds at
-#                   once: manip_train_{reacher_s5,pusher_easy_xla_s5,arm_push_easy_s5}.json
+#                   once: manip_train_{reacher_s5,pusher_easy_xla_s5,arm_push_easy_s5}.json (the first
+#                   two ran, §14k), then cheetah at one seed and five: manip_train_{cheetah,cheetah_s5}.json
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -90,15 +91,16 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-25's calls ran #20's fixed-sampling rows and reacher's
-#                   training step, §14k): what a seed beyond the first costs on the
-#                   manipulation tasks, UB_ONLY="reacher_s5 pusher_easy_xla_s5 arm_push_easy_s5"
-#                   STAGE=manip_train UB_SECONDS=540 (their rows run one seed a group, 5 x 1000-4500 s:
-#                   if five seeds at once cost far less than five, reproduce.py's groups grow; fig 9's
-#                   reacher rows first need it); then --energy-matmul's learning
-#                   row, ROWS=ant__hcrl_energy_matmul STAGE=reproduce (one call: the flag cuts a
-#                   five-seed step 11.7%, §29a, so if it learns as the plain energy does, every later
-#                   row is cheaper; bf16 buys nothing, §29c); then the rest of the reproduction.
+#                   Next (the queue; 2026-12-25's second session timed five seeds of reacher and
+#                   pusher_easy at once, §14k, and ran ant__hcrl_energy_matmul and ant__hcrl_state_goal):
+#                   fig 9's reacher rows, a session each on one warm machine: ROWS=reacher__hcrl
+#                   STAGE=reproduce BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1"
+#                   (its 5 seeds in one group, estimated 1,553 s with its restarts: one seed would take
+#                   three calls too); the ant rows of Figs. 7, 8 and 5, one call each
+#                   (ROWS=ant__hcrl_stop_grad, ant__hcrl_l2, ant__hcrl_dot, ant__hcrl_dim32, ...);
+#                   cheetah's training step at one seed and five, UB_ONLY="cheetah cheetah_s5"
+#                   STAGE=manip_train UB_SECONDS=540, before fig 9's cheetah rows (now 5 x 1 at 740-809 s
+#                   by env-only figures); arm_push_easy_s5 (its 320 s did not fit the first call's end).
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
 #                   stay under about 450 s where they can
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's
@@ -241,7 +243,11 @@ manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--com
   # far less than 5 groups of 1)
   TP_ENV=reacher tp reacher_s5 --algos hcrl $cc $loops --num-seeds 5
   TP_ENV=pusher_easy tp pusher_easy_xla_s5 --algos hcrl --num-seeds 5
-  UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy_s5 --algos hcrl $cc $arm --num-seeds 5 ;;
+  UB_ROW_S=320 TP_ENV=arm_push_easy tp arm_push_easy_s5 --algos hcrl $cc $arm --num-seeds 5
+  # cheetah (MJX, line search 8 since §14f) under hcrl.py's options there (the concurrent schedule),
+  # one seed and five: its rows' group sizes rest on a ceiling from before §14f
+  UB_ROW_S=260 TP_ENV=cheetah tp cheetah --algos hcrl $cc
+  UB_ROW_S=260 TP_ENV=cheetah tp cheetah_s5 --algos hcrl $cc --num-seeds 5 ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
     2>&1 | grep -v "^$" ;;

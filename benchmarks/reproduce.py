@@ -56,9 +56,11 @@ then, on this side, `python benchmarks/reproduce.py ingest FETCHED_DIR` and `lis
 A lent machine is given back soon after a call ends (about 30 s) and after 30 minutes in any
 case, so a group that paused is lost unless the next call follows at once: it then starts over,
 and the time of its earlier processes stays in its harness.json, marked lost. A row whose one
-seed is estimated at more than a call (cheetah, the pushers, the arms: 600-3500 s a seed) is not
-started unless `run --multi-call` is given: it then goes on over consecutive calls on one warm
-machine (the arms' 5 seeds need hours: more than a lent machine is held). `run --calls N` says
+seed is estimated at more than a call (reacher, cheetah, the pushers, the arms: 700-4,500 s a
+seed) is not started unless `run --multi-call` is given: it then goes on over consecutive calls on
+one warm machine (the arms' 5 seeds need hours: more than a lent machine is held). On generalized
+physics five seeds cost little more than one (reacher: 1,443 s against 1,198, three calls
+either way), so such rows run their five seeds as one group under `--calls 3`. `run --calls N` says
 that N - 1 calls will follow this one on the machine: it sizes groups for N calls and starts one
 only where the calls hold it; the next call passes `--calls N-1` (or again N, if the session can
 afford N more). For the last call on a machine, `--no-new-rows` only finishes what WORK holds.
@@ -409,8 +411,9 @@ HOMES = {"paper": (RESULTS, DOC), "pilot": (REPO / "benchmarks" / "results" / "p
 # steps (20 evaluations x 256 episodes x 1000 steps, sampled and tanh(mean)) at its env-only
 # ceiling at 1024 envs (BENCHMARKS.md §1c, MJX-era figures; the ant family runs on brax spring,
 # taken as 2.6x its MJX ceiling, the ratio for ant in §7c). For ant, 21.5 s of its 72.2. The
-# mazes, ant_ball, the pushers, reacher, cheetah and the arms have never trained here on a GPU:
-# their group sizes are estimates of estimates, for the first calls to correct (--group-size).
+# pushers, reacher, cheetah and the arms have never trained here on a GPU end to end: their group
+# sizes are estimates, reacher's and the pushers' from their timed training steps
+# (TIMED_STEPS_S), cheetah's and the arms' from env-only figures, for the first calls to correct.
 # a group's estimate at most this: `run --budget 560` less STARTUP_S is 540 s for hcrl.py, less 20 s.
 # The 3-seed HCRL group on ant (514.7 s) ran in one call so; on a machine up to 5% slower
 # (BENCHMARKS.md §7b) such a group pauses at 540 s and goes on in the next call on the same warm
@@ -428,12 +431,11 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
     "ant": 363_745 * SPRING_X, "ant_ball": 263_565 * SPRING_X, **MAZES_1024,
     # not timed: the physics of ant and ant_u_maze, with a goal code read from the target's position
     "ant_region": 363_745 * SPRING_X, "ant_u_maze_room": MAZES_1024["ant_u_maze"],
-    "reacher": 223_613, "cheetah": 39_005,
-    # the pushers and the push arms run one seed a group (256 envs), on physics other than §1c's
-    # (generalized, not MJX; line search 6, not 12): their env-only figures at 256 envs under the
-    # options hcrl.py compiles them with, on an H100 (BENCHMARKS.md §14d, §14k). Their HCRL training
-    # steps there (§14k: 16,887 and 5,455 env steps/s) put one seed at about 1,000 and 3,900 s
-    "pusher_easy": 27_732, "pusher_hard": 27_732 * 26_324 / 26_933,  # hard: easy x their H200 ratio, §14i
+    "cheetah": 39_005,
+    # the push arms run one seed a group (256 envs), on physics other than §1c's (line search 6, not
+    # 12): their env-only figures at 256 envs under the options hcrl.py compiles them with, on an
+    # H100 (BENCHMARKS.md §14d, §14k). Their HCRL training step there (§14k: 5,455 env steps/s)
+    # puts one seed at about 3,900 s. reacher and the pushers: TIMED_STEPS_S below
     "arm_push_easy": 5_302, "arm_push_hard": 5_302 * 4_744 / 4_612}  # hard: its H200 ls 6 / easy's H100 ls 6
 PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
 _HCRL_FIXED, _HCRL_SEED = 298.0, 72.2  # the LHS fit of ant__hcrl's groups above
@@ -464,14 +466,44 @@ UPDATE_S = {**{a: seed - PHYSICS_S["ant"] for a, (_, seed) in _FITS.items()},
             **dict.fromkeys(("sac", "sac_her"), _SAC_UPDATE), **dict.fromkeys(("td3", "td3_her"), 0.8 * _SAC_UPDATE)}
 
 
+# The tasks on generalized physics, whose training steps were timed at one seed and at five
+# (throughput.py --breakdown, HCRL at the paper config under hcrl.py's options for each task, on an
+# H100 but reacher's one seed, an H200; BENCHMARKS.md §14k): (collect, whole training step) in
+# seconds for 256 envs a seed and 62 env steps an env. Five seeds cost 1.4-1.5x one seed's step,
+# not 5x: the step is bound by launches and the physics' iterations, not by the envs. A group of K
+# seeds there: 637 such steps for 10.11M env steps a seed, the evaluations' 10.24M env steps a
+# seed at the collect's pace (an evaluation step runs the same actor and physics), both
+# interpolated linearly in K between the two timings, other algorithms' updates scaled by their
+# cost against HCRL's (UPDATE_S), plus the algorithm's fixed part (FIXED_S, from ant: it errs long,
+# as it holds ant's latency-bound updates, which the timed steps hold here already).
+ENV_STEPS_PER_STEP = 256 * 62
+TIMED_STEPS_S = {"reacher": {1: (0.698, 0.853), 5: (0.754, 1.182)},
+                 "pusher_easy": {1: (0.685, 0.940), 5: (0.906, 1.444)}}
+# pusher_hard's one seed under both GPU options took 998 ms against easy's 997 (§14k): easy's timings
+TIMED_STEPS_S["pusher_hard"] = TIMED_STEPS_S["pusher_easy"]
+
+
+def timed_step_s(task: str, seeds: int) -> Tuple[float, float]:
+    """(collect, whole training step) of `seeds` seeds, linear between the one- and five-seed
+    timings of TIMED_STEPS_S."""
+    (c1, s1), (c5, s5) = TIMED_STEPS_S[task][1], TIMED_STEPS_S[task][5]
+    x = (seeds - 1) / 4
+    return c1 + x * (c5 - c1), s1 + x * (s5 - s1)
+
+
 def estimate_s(row: Row, seeds: int) -> Optional[float]:
     """hcrl.py's wall seconds for `seeds` seeds of the row on one H100 (see above); None where no
     estimate applies (a row whose flags are not the paper's sizes, or a task not calibrated)."""
-    if row.task not in PHYSICS_S or row.algo not in FIXED_S or "--num-envs" in row.flags:
+    if row.task not in {**PHYSICS_S, **TIMED_STEPS_S} or row.algo not in FIXED_S or "--num-envs" in row.flags:
         return None
-    per_seed = UPDATE_S[row.algo] + PHYSICS_S[row.task]
+    if row.task in TIMED_STEPS_S:
+        collect, step = timed_step_s(row.task, seeds)
+        updates = (step - collect) * UPDATE_S[row.algo] / UPDATE_S["hcrl"]
+        scaled = (10_110_464 * (collect + updates) + 10_240_000 * collect) / ENV_STEPS_PER_STEP
+    else:
+        scaled = seeds * (UPDATE_S[row.algo] + PHYSICS_S[row.task])
     stages = max(1, len(row.keep_models_at))  # each stage of a kept-model row compiles again
-    return (FIXED_S[row.algo] + (stages - 1) * RESTART_S + seeds * per_seed) * row.total / DEFAULT_TOTAL
+    return (FIXED_S[row.algo] + (stages - 1) * RESTART_S + scaled) * row.total / DEFAULT_TOTAL
 
 
 def calls_needed(est: float) -> int:
