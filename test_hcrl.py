@@ -1507,9 +1507,10 @@ def test_reproduce_groups_fit_their_calls():
 
 
 def test_reproduce_timed_tasks_cost_less_per_seed_in_bigger_groups():
-    """On the tasks whose training steps were timed at one seed and at five, a group's estimate
-    grows with its seeds, by less than a group of one each time (the timed steps' shared part is
-    paid once), and at one and five seeds HCRL's training and evaluation are the timed steps'.
+    """On the tasks whose training steps were timed, a group's estimate grows with its seeds
+    (strictly where one seed and five were timed; where only five were, fewer seeds are taken at
+    five seeds' step), by less than a group of one each time (the timed steps' shared part is
+    paid once), and at the timed seeds HCRL's training and evaluation are the timed steps'.
     Every row of the manipulation and simple tasks has an estimate."""
     R = benchmark("reproduce")
     table = R.TABLES["paper"]()
@@ -1519,10 +1520,11 @@ def test_reproduce_timed_tasks_cost_less_per_seed_in_bigger_groups():
     for row in rows:
         est = [R.estimate_s(row, k) for k in range(1, row.seeds + 1)]
         one = est[0] - R.FIXED_S[row.algo]
+        both = 1 in R.TIMED_STEPS_S[row.task]
         for k in range(1, len(est)):
-            assert est[k - 1] < est[k] < est[k - 1] + one, (row.id, est)
+            assert (est[k - 1] < est[k] if both else est[k - 1] == est[k]) and est[k] < est[k - 1] + one, (row.id, est)
     for row in (r for r in rows if r.algo == "hcrl"):
-        for k in (1, 5):
+        for k in R.TIMED_STEPS_S[row.task]:
             collect, step = R.TIMED_STEPS_S[row.task][k]
             steps = 10_110_464 / (256 * 62)
             want = R.FIXED_S["hcrl"] + steps * step + 10_240_000 / (256 * 62) * collect

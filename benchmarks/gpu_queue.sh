@@ -62,6 +62,7 @@
 #                   UB_ONLY picks; those eight ran on 2026-12-25, BENCHMARKS §14k), then five seeds at
 #                   once: manip_train_{reacher_s5,pusher_easy_xla_s5,arm_push_easy_s5}.json (the first
 #                   two ran, §14k), then cheetah at one seed and five: manip_train_{cheetah,cheetah_s5}.json
+#                   (cheetah_s5 ran, §14k)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -98,9 +99,10 @@
 #                   (its 5 seeds in one group, estimated 1,553 s with its restarts: one seed would take
 #                   three calls too); the ant rows of Figs. 7, 8 and 5, one call each
 #                   (ROWS=ant__hcrl_stop_grad, ant__hcrl_l2, ant__hcrl_dot, ant__hcrl_dim32, ...);
-#                   cheetah's training step at one seed and five, UB_ONLY="cheetah cheetah_s5"
-#                   STAGE=manip_train UB_SECONDS=540, before fig 9's cheetah rows (now 5 x 1 at 740-809 s
-#                   by env-only figures); arm_push_easy_s5 (its 320 s did not fit the first call's end).
+#                   fig 9's cheetah rows, ROWS="cheetah__*" with REPRO_ARGS="--calls 2" then "--calls 1"
+#                   (five seeds a group, ~1,020 s for HCRL, ~720 for CRL: cheetah_s5 ran, §14k);
+#                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and
+#                   arm_push_easy_s5 (its 320 s did not fit the first call's end), with a call's spare time.
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls
 #                   stay under about 450 s where they can
 #   STAGE=side_by_side  #21's "done when": 1M-step runs of the paper config on ant, JaxGCRL 0.2.8's

@@ -412,8 +412,8 @@ HOMES = {"paper": (RESULTS, DOC), "pilot": (REPO / "benchmarks" / "results" / "p
 # ceiling at 1024 envs (BENCHMARKS.md §1c, MJX-era figures; the ant family runs on brax spring,
 # taken as 2.6x its MJX ceiling, the ratio for ant in §7c). For ant, 21.5 s of its 72.2. The
 # pushers, reacher, cheetah and the arms have never trained here on a GPU end to end: their group
-# sizes are estimates, reacher's and the pushers' from their timed training steps
-# (TIMED_STEPS_S), cheetah's and the arms' from env-only figures, for the first calls to correct.
+# sizes are estimates, reacher's, the pushers' and cheetah's from their timed training steps
+# (TIMED_STEPS_S), the arms' from env-only figures, for the first calls to correct.
 # a group's estimate at most this: `run --budget 560` less STARTUP_S is 540 s for hcrl.py, less 20 s.
 # The 3-seed HCRL group on ant (514.7 s) ran in one call so; on a machine up to 5% slower
 # (BENCHMARKS.md §7b) such a group pauses at 540 s and goes on in the next call on the same warm
@@ -431,7 +431,6 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
     "ant": 363_745 * SPRING_X, "ant_ball": 263_565 * SPRING_X, **MAZES_1024,
     # not timed: the physics of ant and ant_u_maze, with a goal code read from the target's position
     "ant_region": 363_745 * SPRING_X, "ant_u_maze_room": MAZES_1024["ant_u_maze"],
-    "cheetah": 39_005,
     # the push arms run one seed a group (256 envs), on physics other than §1c's (line search 6, not
     # 12): their env-only figures at 256 envs under the options hcrl.py compiles them with, on an
     # H100 (BENCHMARKS.md §14d, §14k). Their HCRL training step there (§14k: 5,455 env steps/s)
@@ -466,11 +465,12 @@ UPDATE_S = {**{a: seed - PHYSICS_S["ant"] for a, (_, seed) in _FITS.items()},
             **dict.fromkeys(("sac", "sac_her"), _SAC_UPDATE), **dict.fromkeys(("td3", "td3_her"), 0.8 * _SAC_UPDATE)}
 
 
-# The tasks on generalized physics, whose training steps were timed at one seed and at five
-# (throughput.py --breakdown, HCRL at the paper config under hcrl.py's options for each task, on an
-# H100 but reacher's one seed, an H200; BENCHMARKS.md §14k): (collect, whole training step) in
-# seconds for 256 envs a seed and 62 env steps an env. Five seeds cost 1.4-1.5x one seed's step,
-# not 5x: the step is bound by launches and the physics' iterations, not by the envs. A group of K
+# The tasks whose HCRL training steps were timed at one seed and at five, reacher and the pushers
+# on generalized physics (throughput.py --breakdown, the paper config under hcrl.py's options for
+# each task, on an H100 but reacher's one seed, an H200; BENCHMARKS.md §14k), and cheetah at five:
+# (collect, whole training step) in seconds for 256 envs a seed and 62 env steps an env. Five
+# seeds cost 1.4-1.5x one seed's step, not 5x: the step is bound by launches and the physics'
+# iterations, not by the envs. A group of K
 # seeds there: 637 such steps for 10.11M env steps a seed, the evaluations' 10.24M env steps a
 # seed at the collect's pace (an evaluation step runs the same actor and physics), both
 # interpolated linearly in K between the two timings, other algorithms' updates scaled by their
@@ -481,12 +481,16 @@ TIMED_STEPS_S = {"reacher": {1: (0.698, 0.853), 5: (0.754, 1.182)},
                  "pusher_easy": {1: (0.685, 0.940), 5: (0.906, 1.444)}}
 # pusher_hard's one seed under both GPU options took 998 ms against easy's 997 (§14k): easy's timings
 TIMED_STEPS_S["pusher_hard"] = TIMED_STEPS_S["pusher_easy"]
+# cheetah (MJX, line search 8, the concurrent schedule), five seeds on an H200 (§14k); one seed not
+# timed yet, so fewer seeds are taken at five seeds' step (errs long: more seeds are never faster)
+TIMED_STEPS_S["cheetah"] = {5: (0.354, 0.837)}
 
 
 def timed_step_s(task: str, seeds: int) -> Tuple[float, float]:
     """(collect, whole training step) of `seeds` seeds, linear between the one- and five-seed
-    timings of TIMED_STEPS_S."""
-    (c1, s1), (c5, s5) = TIMED_STEPS_S[task][1], TIMED_STEPS_S[task][5]
+    timings of TIMED_STEPS_S (five seeds' where one seed was not timed)."""
+    timed = TIMED_STEPS_S[task]
+    (c1, s1), (c5, s5) = timed.get(1, timed[5]), timed[5]
     x = (seeds - 1) / 4
     return c1 + x * (c5 - c1), s1 + x * (s5 - s1)
 
