@@ -1308,6 +1308,26 @@ def test_gemm_precision_reads_what_each_product_asks_for():
     assert tp.gemm_precision(text("tensorfloat32", None)) == {"precision high,high": 1}
 
 
+@pytest.mark.parametrize("algo", ["sac", "crl"])
+def test_throughput_breakdown_times_each_algorithms_own_minibatches(algo):
+    """throughput.py's breakdown draws a training step's minibatches with the algorithm's own
+    sampler (a TD baseline's transitions, a contrastive method's futures), shaped (updates,
+    batch), and the update loop it times takes them and moves the parameters."""
+    tp = benchmark("throughput")
+    tiny = {"backend": "auto", "episode_length": 10, "batch_size": 12, "unroll_length": 5, "min_replay_size": 10,
+            "max_replay_size": 40, "num_eval_envs": 4, "hidden_dim": 16}
+    env, args, tr = tp.trainer("point_mass", algo, 4, tiny)
+    ts, _, b, keys = tp.replay_and_minibatches(env, args, tr, 1, 3)
+    own = hcrl.ALGORITHMS[algo](args, env, hcrl.devices(args)).sample(ts.buffer, jax.random.PRNGKey(1), 2)
+    assert type(b) is type(own) and len(b) == len(own)
+    for x, y in zip(b, own):
+        assert x.shape == (tr.updates_per_step, args.batch_size) + y.shape[1:]
+    (params, _), metrics = jax.jit(tp.update_scan(tr, 1))(ts.params, ts.opt, b, keys)
+    assert all(np.isfinite(np.asarray(v)).all() for v in jax.tree.leaves(metrics))
+    moved = jax.tree.leaves(jax.tree.map(lambda p, q: bool(jnp.any(p != q)), params["actor"], ts.params["actor"]))
+    assert any(moved)
+
+
 @fast
 @given(ivs=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 300)), min_size=1, max_size=12))
 def test_kernel_time_counts_busy_time_once(ivs):

@@ -63,6 +63,11 @@
 #                   once: manip_train_{reacher_s5,pusher_easy_xla_s5,arm_push_easy_s5}.json (the first
 #                   two ran, §14k), then cheetah at one seed and five: manip_train_{cheetah,cheetah_s5}.json
 #                   (cheetah_s5 ran, §14k)
+#   STAGE=td_train  #16's TD baselines: SAC's and TD3's training steps on ant (spring) at the paper
+#                   config under hcrl.py's options there, one seed and five (throughput.py
+#                   --breakdown; HER samples differently, not more): td_train_{sac,sac_s5,td3,td3_s5}.json
+#                   (UB_SECONDS, default 540; UB_ONLY picks). Their 16 rows on the ant tasks are sized
+#                   from HCRL's cost per update, scaled, never timed (reproduce.py's UPDATE_S)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -94,6 +99,8 @@
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
 #                   Next (the queue; 2026-12-25's second session timed five seeds of reacher and
 #                   pusher_easy at once, §14k, and ran ant__hcrl_energy_matmul and ant__hcrl_state_goal):
+#                   STAGE=td_train UB_SECONDS=540 (one call; the TD baselines' 16 rows on the ant tasks
+#                   are 6.6 h by estimates never timed, so their sizes may shrink as HCRL's did);
 #                   fig 9's reacher rows, a session each on one warm machine: ROWS=reacher__hcrl
 #                   STAGE=reproduce BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1"
 #                   (its 5 seeds in one group, estimated 1,553 s with its restarts: one seed would take
@@ -162,6 +169,9 @@ tp() {  # tp NAME ARGS...: one throughput.py --breakdown row of the stage ($stag
   local cap=${UB_ROW_S:-200}
   timeout $((left < cap ? left : cap)) python3 benchmarks/throughput.py --env "${TP_ENV:-ant}" --skip-ceiling --breakdown \
     ${TP_TRACE---trace} --out "$OUT/${stage}_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced|  with)|Error"; }
+gpu_options() {  # cc, loops: the options hcrl.py compiles with on spring, as throughput.py's flags
+  cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
+  loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2; }
 for stage in ${STAGE:-headline}; do
 case $stage in
 headline) run headline_hcrl_ant_3seeds --env ant --energy norm --num-seeds 3 ;;
@@ -221,8 +231,7 @@ env_time) python3 benchmarks/env_profile.py pusher_easy pusher_hard arm_push_eas
     --num-envs 256 --repeats 3 --time-only --budget "${BUDGET:-450}" --out "$OUT/env_time_gpu.jsonl" --variants \
     "${VARIANTS:-default,concurrent,cmdbuf_concurrent,pusher_hard@set:opt.ls_iterations=8,arm_push_easy@set:opt.ls_iterations=12,arm_push_hard@set:opt.ls_iterations=12}" \
     2>&1 | grep -v "^[{]" ;;
-manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
-  loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2
+manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; gpu_options
   # the concurrent schedule on each physics, with loops as graphs on generalized (hcrl.py's options
   # there until §14k), each row also timing its updates under XLA's defaults; the whole step under
   # XLA's defaults (hcrl.py's for the pushers since §14k) in the *_xla rows
@@ -250,6 +259,11 @@ manip_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; cc="--com
   # one seed and five: its rows' group sizes rest on a ceiling from before §14f
   UB_ROW_S=260 TP_ENV=cheetah tp cheetah --algos hcrl $cc
   UB_ROW_S=260 TP_ENV=cheetah tp cheetah_s5 --algos hcrl $cc --num-seeds 5 ;;
+td_train) STAGE_START=$SECONDS; ub=${UB_SECONDS:-540}; TP_TRACE=""; gpu_options
+  for algo in sac td3; do
+    tp $algo --algos $algo $cc $loops
+    tp ${algo}_s5 --algos $algo $cc $loops --num-seeds 5
+  done ;;
 env_profile_cheetah) python3 benchmarks/env_profile.py cheetah --num-envs 256 --repeats 3 --budget "${BUDGET:-300}" \
     --actions bangbang --out "$OUT/env_profile_cheetah_gpu.jsonl" --variants "default,set:opt.ls_iterations=50,cmdbuf,concurrent" \
     2>&1 | grep -v "^$" ;;

@@ -148,10 +148,13 @@ def replay_and_minibatches(env, args, tr, num_seeds=1, prefill_unrolls=17):
     seed). Fewer unrolls time the same programs (no kernel's work depends on how full the buffer
     is) and start sooner where an env step is slow (an arm's 17 unrolls: about 95 s on an H100)."""
     n = tr.updates_per_step * args.batch_size
+    # the algorithm's own sampler (the TD baselines draw transitions, not trajectories' futures);
+    # trees from before the algorithms' records had the contrastive one only
+    draw = (hcrl.ALGORITHMS[args.algo](args, env, hcrl.devices(args)).sample if hasattr(hcrl, "ALGORITHMS") else
+            lambda buf, k, n: hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.achieved_goal))
 
     def minibatches(buf, k):
-        b = hcrl.sample_batch(buf, k, n, args.discounting, env.state_dim, env.achieved_goal)
-        return jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), b)
+        return jax.tree.map(lambda x: x.reshape((tr.updates_per_step, args.batch_size) + x.shape[1:]), draw(buf, k, n))
 
     ts = over(lambda k: tr.prefill(tr.init(k), prefill_unrolls), num_seeds)(seed_keys(0, num_seeds))
     sample = over(minibatches, num_seeds)
