@@ -1530,7 +1530,8 @@ def test_reproduce_timed_tasks_cost_less_per_seed_in_bigger_groups():
     """On the tasks whose training steps were timed, a group's estimate grows with its seeds
     (strictly where one seed and five were timed; where only five were, fewer seeds are taken at
     five seeds' step), by less than a group of one each time (the timed steps' shared part is
-    paid once), and at the timed seeds HCRL's training and evaluation are the timed steps'.
+    paid once), and at the timed seeds HCRL's training is the timed steps' and its 20 evaluations
+    of 1000 env steps step twice the group's envs at the collect's pace.
     Every row of the manipulation and simple tasks has an estimate."""
     R = benchmark("reproduce")
     table = R.TABLES["paper"]()
@@ -1547,7 +1548,8 @@ def test_reproduce_timed_tasks_cost_less_per_seed_in_bigger_groups():
         for k in R.TIMED_STEPS_S[row.task]:
             collect, step = R.TIMED_STEPS_S[row.task][k]
             steps = 10_110_464 / (256 * 62)
-            want = R.FIXED_S["hcrl"] + steps * step + 10_240_000 / (256 * 62) * collect
+            pair = R.timed_step_s(row.task, 2 * k)[0]  # both evaluations side by side: 2k seeds' envs
+            want = R.FIXED_S["hcrl"] + steps * step + 20 * 1000 / 62 * pair
             assert R.estimate_s(row, k) == pytest.approx(want * row.total / R.DEFAULT_TOTAL), (row.id, k)
 
 

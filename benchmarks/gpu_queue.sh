@@ -101,13 +101,14 @@
 #                   pusher_easy at once, §14k, and ran ant__hcrl_energy_matmul and ant__hcrl_state_goal):
 #                   STAGE=td_train UB_SECONDS=540 (one call; the TD baselines' 16 rows on the ant tasks
 #                   are 6.6 h by estimates never timed, so their sizes may shrink as HCRL's did);
-#                   fig 9's reacher rows, a session each on one warm machine: ROWS=reacher__hcrl
-#                   STAGE=reproduce BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1"
-#                   (its 5 seeds in one group, estimated 1,553 s with its restarts: one seed would take
-#                   three calls too); the ant rows of Figs. 7, 8 and 5, one call each
+#                   fig 9's reacher rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
+#                   BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
+#                   one group, estimated 1,333 s with its restarts, against 5 x 1,032 s of one seed
+#                   each), ROWS=reacher__crl with "--calls 2" then "--calls 1" (1,004 s); the ant rows
+#                   of Figs. 7, 8 and 5, one call each
 #                   (ROWS=ant__hcrl_stop_grad, ant__hcrl_l2, ant__hcrl_dot, ant__hcrl_dim32, ...);
 #                   fig 9's cheetah rows, ROWS="cheetah__*" with REPRO_ARGS="--calls 2" then "--calls 1"
-#                   (five seeds a group, ~1,020 s for HCRL, ~720 for CRL: cheetah_s5 ran, §14k);
+#                   (five seeds a group, ~900 s for HCRL, ~600 for CRL: cheetah_s5 ran, §14k);
 #                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and
 #                   arm_push_easy_s5 (its 320 s did not fit the first call's end), with a call's spare time.
 #                   Machines were taken back 360-450 s into a call on 2026-12-24, twice, so calls

@@ -59,8 +59,8 @@ and the time of its earlier processes stays in its harness.json, marked lost. A 
 seed is estimated at more than a call (reacher, cheetah, the pushers, the arms: 700-4,500 s a
 seed) is not started unless `run --multi-call` is given: it then goes on over consecutive calls on
 one warm machine (the arms' 5 seeds need hours: more than a lent machine is held). On generalized
-physics five seeds cost little more than one (reacher: 1,443 s against 1,198, three calls
-either way), so such rows run their five seeds as one group under `--calls 3`. `run --calls N` says
+physics five seeds cost little more than one (reacher: 1,223 s, three calls, against 977 s,
+two calls, for one seed), so such rows run their five seeds as one group under `--calls 3`. `run --calls N` says
 that N - 1 calls will follow this one on the machine: it sizes groups for N calls and starts one
 only where the calls hold it; the next call passes `--calls N-1` (or again N, if the session can
 afford N more). For the last call on a machine, `--no-new-rows` only finishes what WORK holds.
@@ -471,12 +471,15 @@ UPDATE_S = {**{a: seed - PHYSICS_S["ant"] for a, (_, seed) in _FITS.items()},
 # (collect, whole training step) in seconds for 256 envs a seed and 62 env steps an env. Five
 # seeds cost 1.4-1.5x one seed's step, not 5x: the step is bound by launches and the physics'
 # iterations, not by the envs. A group of K
-# seeds there: 637 such steps for 10.11M env steps a seed, the evaluations' 10.24M env steps a
-# seed at the collect's pace (an evaluation step runs the same actor and physics), both
-# interpolated linearly in K between the two timings, other algorithms' updates scaled by their
-# cost against HCRL's (UPDATE_S), plus the algorithm's fixed part (FIXED_S, from ant: it errs long,
-# as it holds ant's latency-bound updates, which the timed steps hold here already).
+# seeds there: 637 such steps for 10.11M env steps a seed; 20 evaluations of 1000 env steps, each
+# step of 2 x 256 envs a seed (the sampled and tanh(mean) copies step side by side in one scan:
+# make_evaluate) at the collect's pace per env step for 2K seeds' envs (the same actor and
+# physics); both linear in K through the two timings (at 2K > 5, an extrapolation); other
+# algorithms' updates scaled by their cost against HCRL's (UPDATE_S); plus the algorithm's fixed
+# part (FIXED_S, from ant: it errs long, as it holds ant's latency-bound updates, which the timed
+# steps hold here already).
 ENV_STEPS_PER_STEP = 256 * 62
+EVAL_STEPS = 20 * 1000  # the evaluations' env steps one after another: num_evals (selftest checks it) x 1000
 TIMED_STEPS_S = {"reacher": {1: (0.698, 0.853), 5: (0.754, 1.182)},
                  "pusher_easy": {1: (0.685, 0.940), 5: (0.906, 1.444)}}
 # pusher_hard's one seed under both GPU options took 998 ms against easy's 997 (§14k): easy's timings
@@ -487,8 +490,8 @@ TIMED_STEPS_S["cheetah"] = {5: (0.354, 0.837)}
 
 
 def timed_step_s(task: str, seeds: int) -> Tuple[float, float]:
-    """(collect, whole training step) of `seeds` seeds, linear between the one- and five-seed
-    timings of TIMED_STEPS_S (five seeds' where one seed was not timed)."""
+    """(collect, whole training step) of `seeds` seeds' envs, linear in the seeds through the one-
+    and five-seed timings of TIMED_STEPS_S (five seeds' where one seed was not timed)."""
     timed = TIMED_STEPS_S[task]
     (c1, s1), (c5, s5) = timed.get(1, timed[5]), timed[5]
     x = (seeds - 1) / 4
@@ -503,7 +506,8 @@ def estimate_s(row: Row, seeds: int) -> Optional[float]:
     if row.task in TIMED_STEPS_S:
         collect, step = timed_step_s(row.task, seeds)
         updates = (step - collect) * UPDATE_S[row.algo] / UPDATE_S["hcrl"]
-        scaled = (10_110_464 * (collect + updates) + 10_240_000 * collect) / ENV_STEPS_PER_STEP
+        evaluations = EVAL_STEPS / 62 * timed_step_s(row.task, 2 * seeds)[0]
+        scaled = 10_110_464 / ENV_STEPS_PER_STEP * (collect + updates) + evaluations
     else:
         scaled = seeds * (UPDATE_S[row.algo] + PHYSICS_S[row.task])
     stages = max(1, len(row.keep_models_at))  # each stage of a kept-model row compiles again
@@ -1646,6 +1650,7 @@ def cmd_selftest(a, _table: Table) -> int:
     t0 = time.time()
     hcrl = import_hcrl()
     assert hcrl.Args.__dataclass_fields__["total_env_steps"].default == DEFAULT_TOTAL
+    assert hcrl.Args.__dataclass_fields__["num_evals"].default * 1000 == EVAL_STEPS
     tmp = Path(tempfile.mkdtemp(prefix="reproduce_selftest_"))
     results, work, doc = tmp / "results", tmp / "work", tmp / "REPRODUCTION.md"
 
