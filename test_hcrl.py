@@ -1575,6 +1575,21 @@ def test_reproduce_takes_a_group_held_on_this_machine_first(tmp_path):
     assert R.held_first(groups, tmp_path) == [groups[3]] + groups[:3]
 
 
+def test_reproduce_new_group_runs_the_rows_flags_checkpointing_every_fifth_evaluation(tmp_path):
+    """A group that starts runs hcrl.py on its row's flags, its seeds and folder, pausing in time,
+    with a checkpoint at every CHECKPOINT_EVERY-th evaluation (and so at the end) rather than every
+    one: hcrl.py's parser reads the command back as that."""
+    R = benchmark("reproduce")
+    row = R.TABLES["paper"]().by_id("ant_u_maze__hcrl")
+    cmd, why = R.next_command(R.Group(row, 4, 5), tmp_path / "work", tmp_path / "results", 500.0, None, False)
+    assert why == "starts" and cmd[1].endswith("hcrl.py")
+    args = hcrl.parse_args(cmd[2:])
+    assert (args.env, args.algo, args.seed, args.num_seeds) == ("ant_u_maze", "hcrl", 4, 2)
+    assert args.checkpoint_every == R.CHECKPOINT_EVERY > 1
+    assert 0 < args.stop_after_seconds < 500.0 and args.progress_every == 0
+    assert args.logdir == str(tmp_path / "work" / row.id / "seeds_4-5")
+
+
 def test_every_mutant_still_applies_and_changes_its_file():
     """benchmarks/mutants.py's mutants each find their text exactly once in today's hcrl.py or
     envs.py and change it: a mutant whose text has moved on would be reported "not applied", and

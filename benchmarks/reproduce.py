@@ -24,7 +24,8 @@ written next to the results (fig4.png, ...).
 Seed groups. A 5-seed row of HCRL on ant takes about 10 minutes of an H100, more than one device
 call, and a paused run goes on only on the machine that holds its checkpoint (with its replay
 buffer: GBs, far too big to bring back). So each row's seeds are split into groups, each one run
-`python3 hcrl.py ROW_FLAGS --seed S --num-seeds K --logdir WORK/ROW/seeds_S-E` that fits one call:
+`python3 hcrl.py ROW_FLAGS --seed S --num-seeds K --logdir WORK/ROW/seeds_S-E --checkpoint-every 5`
+(CHECKPOINT_EVERY) that fits one call:
 seeds 1-3 and 4-5 of ant__hcrl are the seeds 1-5 of one 5-seed run (hcrl.py keys seed s by
 PRNGKey(s) and its seeds share no state; REPRODUCTION.md, "How the rows run"). The group size
 is each row's estimate of what fits GROUP_TARGET_S (520 s) of a call, from the runs measured so
@@ -119,6 +120,12 @@ STARTUP_S = 20.0  # a process's seconds before hcrl.py's clock, as the estimates
 ON_CLOCK_S = 10.0
 MIN_LEFT_S = 120.0  # below this a fresh run cannot compile, prefill and train one epoch
 GRACE_S = 20.0  # after a SIGTERM, hcrl.py finishes its epoch and checkpoints; then it is killed
+# a new group checkpoints at every 5th evaluation and at the end, not at every one: each is a
+# device-to-host copy and a write of the whole replay (about 0.5 s a seed on an H100, BENCHMARKS.md
+# §8b: some 2.4 s of a five-seed ant epoch's 3.4 s outside training), and a lost machine takes them
+# all with it. A pause writes one anyway; a killed process goes on from at most 4 evaluations back;
+# the end one is what a kept-model row's next stage resumes from
+CHECKPOINT_EVERY = 5
 DONE, PAUSED_EXIT = 0, 75  # hcrl.py's exit codes: done, paused by --stop-after-seconds
 RESUMABLE = ("paused", "interrupted", "running", "killed")  # summary.json statuses a checkpoint continues
 
@@ -470,15 +477,15 @@ UPDATE_S = {**{a: seed - PHYSICS_S["ant"] for a, (_, seed) in _FITS.items()},
 # each task, on an H100 but reacher's one seed, an H200; BENCHMARKS.md §14k), and cheetah at five:
 # (collect, whole training step) in seconds for 256 envs a seed and 62 env steps an env. Five
 # seeds cost 1.4-1.5x one seed's step, not 5x: the step is bound by launches and the physics'
-# iterations, not by the envs. A group of K
-# seeds there: 637 such steps for 10.11M env steps a seed; 20 evaluations of 1000 env steps, each
-# step of 2 x 256 envs a seed (the sampled and tanh(mean) copies step side by side in one scan:
-# make_evaluate) at the collect's pace per env step for 2K seeds' envs (the same actor and
-# physics); both linear in K through the two timings (at 2K > 5, an extrapolation); other
-# algorithms' updates scaled by their cost against HCRL's (UPDATE_S); plus the algorithm's fixed
-# part (FIXED_S, from ant: it errs long, as it holds ant's latency-bound updates, which the timed
-# steps hold here already).
-ENV_STEPS_PER_STEP = 256 * 62
+# iterations, not by the envs. A group of K seeds there: 637 such steps for 10.11M env steps a
+# seed; 20 evaluations of 1000 env steps, each step of 2 x 256 envs a seed (the sampled and
+# tanh(mean) copies step side by side in one scan: make_evaluate) at the collect's pace per env
+# step for 2K seeds' envs (the same actor and physics); both linear in K through the two timings
+# (at 2K > 5, an extrapolation); other algorithms' updates scaled by their cost against HCRL's
+# (UPDATE_S); plus the algorithm's fixed part (FIXED_S, from ant: it errs long, as it holds ant's
+# latency-bound updates, which the timed steps hold here already).
+UNROLL = 62  # Table 1: the env steps an env takes in a training step
+ENV_STEPS_PER_STEP = 256 * UNROLL
 EVAL_STEPS = 20 * 1000  # the evaluations' env steps one after another: num_evals (selftest checks it) x 1000
 TIMED_STEPS_S = {"reacher": {1: (0.698, 0.853), 5: (0.754, 1.182)},
                  "pusher_easy": {1: (0.685, 0.940), 5: (0.906, 1.444)}}
@@ -506,7 +513,7 @@ def estimate_s(row: Row, seeds: int) -> Optional[float]:
     if row.task in TIMED_STEPS_S:
         collect, step = timed_step_s(row.task, seeds)
         updates = (step - collect) * UPDATE_S[row.algo] / UPDATE_S["hcrl"]
-        evaluations = EVAL_STEPS / 62 * timed_step_s(row.task, 2 * seeds)[0]
+        evaluations = EVAL_STEPS / UNROLL * timed_step_s(row.task, 2 * seeds)[0]
         scaled = 10_110_464 / ENV_STEPS_PER_STEP * (collect + updates) + evaluations
     else:
         scaled = seeds * (UPDATE_S[row.algo] + PHYSICS_S[row.task])
@@ -912,8 +919,8 @@ def next_command(group: Group, work: Path, results: Path, left: float, chunk: Op
         flags = with_flag(with_flag(flags, "--total-env-steps", stage_totals(row)[0]),
                           "--num-evals", row.keep_models_at[0])
     work_dir.mkdir(parents=True, exist_ok=True)
-    return (base + flags + ["--seed", str(group.first), "--num-seeds", str(group.seeds), "--logdir", str(work_dir)]
-            + stop, why)
+    return (base + flags + ["--seed", str(group.first), "--num-seeds", str(group.seeds), "--logdir", str(work_dir),
+                            "--checkpoint-every", str(CHECKPOINT_EVERY)] + stop, why)
 
 
 def start_afresh(work_dir: Path) -> None:
