@@ -170,7 +170,7 @@ tp() {  # tp NAME ARGS...: one throughput.py --breakdown row of the stage ($stag
   local cap=${UB_ROW_S:-200}
   timeout $((left < cap ? left : cap)) python3 benchmarks/throughput.py --env "${TP_ENV:-ant}" --skip-ceiling --breakdown \
     ${TP_TRACE---trace} --out "$OUT/${stage}_$name.json" "$@" 2>&1 | grep -E "^(breakdown|  traced|  with)|Error"; }
-gpu_options() {  # cc, loops: the options hcrl.py compiles with on spring, as throughput.py's flags
+gpu_options() {  # cc, loops: the concurrent schedule and loops as graphs, as throughput.py's flags
   cc="--compiler-option xla_gpu_command_buffer_scheduling_mode=CONCURRENT"
   loops=$(python3 -c 'import hcrl; print(*(f"{k}={v}" for k, v in hcrl.GRAPH_LOOPS.items()))') || exit 2; }
 for stage in ${STAGE:-headline}; do

@@ -443,7 +443,8 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
     # H100 (BENCHMARKS.md §14d, §14k). Their HCRL training step there (§14k: 5,455 env steps/s)
     # puts one seed at about 3,900 s. reacher and the pushers: TIMED_STEPS_S below
     "arm_push_easy": 5_302, "arm_push_hard": 5_302 * 4_744 / 4_612}  # hard: its H200 ls 6 / easy's H100 ls 6
-PHYSICS_S = {t: (10_110_464 + 10_240_000) / sps for t, sps in CEILING_1024.items()}
+TRAIN_ENV_STEPS = 10_110_464  # a seed's env steps at the paper config's 10M (whole epochs)
+PHYSICS_S = {t: (TRAIN_ENV_STEPS + 10_240_000) / sps for t, sps in CEILING_1024.items()}
 _HCRL_FIXED, _HCRL_SEED = 298.0, 72.2  # the LHS fit of ant__hcrl's groups above
 _HCRL_UPDATE = _HCRL_SEED - PHYSICS_S["ant"]
 # HCRL under the concurrent schedule (hcrl.py's default since 503a490): ant_region's seeds 4-5
@@ -508,13 +509,14 @@ def timed_step_s(task: str, seeds: int) -> Tuple[float, float]:
 def estimate_s(row: Row, seeds: int) -> Optional[float]:
     """hcrl.py's wall seconds for `seeds` seeds of the row on one H100 (see above); None where no
     estimate applies (a row whose flags are not the paper's sizes, or a task not calibrated)."""
-    if row.task not in {**PHYSICS_S, **TIMED_STEPS_S} or row.algo not in FIXED_S or "--num-envs" in row.flags:
+    timed = row.task in TIMED_STEPS_S
+    if not (timed or row.task in PHYSICS_S) or row.algo not in FIXED_S or "--num-envs" in row.flags:
         return None
-    if row.task in TIMED_STEPS_S:
+    if timed:
         collect, step = timed_step_s(row.task, seeds)
         updates = (step - collect) * UPDATE_S[row.algo] / UPDATE_S["hcrl"]
         evaluations = EVAL_STEPS / UNROLL * timed_step_s(row.task, 2 * seeds)[0]
-        scaled = 10_110_464 / ENV_STEPS_PER_STEP * (collect + updates) + evaluations
+        scaled = TRAIN_ENV_STEPS / ENV_STEPS_PER_STEP * (collect + updates) + evaluations
     else:
         scaled = seeds * (UPDATE_S[row.algo] + PHYSICS_S[row.task])
     stages = max(1, len(row.keep_models_at))  # each stage of a kept-model row compiles again
