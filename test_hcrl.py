@@ -1553,6 +1553,25 @@ def test_reproduce_timed_tasks_cost_less_per_seed_in_bigger_groups():
             assert R.estimate_s(row, k) == pytest.approx(want * row.total / R.DEFAULT_TOTAL), (row.id, k)
 
 
+def test_reproduce_sizes_the_td_baselines_from_their_timed_steps_on_ant():
+    """SAC's and TD3's updates cost per env step what their training steps timed on ant say against
+    HCRL's (the update part of a step over its unroll, at one seed and at five), HER rows as their
+    base algorithm's; so a TD group on ant is estimated cheaper than HCRL's of as many seeds, and
+    never below the timed training steps of its 10.11M env steps alone."""
+    R = benchmark("reproduce")
+    table = R.TABLES["paper"]()
+    ref_unroll, ref = R.ANT_STEPS_S["hcrl"]
+    assert set(R.TD_ALGOS.values()) == set(R.ANT_STEPS_S) - {"hcrl"}
+    for algo, base in R.TD_ALGOS.items():
+        assert base == algo.removesuffix("_her") and R.UPDATE_S[algo] == R.UPDATE_S[base], algo
+        unroll, timed = R.ANT_STEPS_S[base]
+        row, hcrl = table.by_id(f"ant__{algo}"), table.by_id("ant__hcrl")
+        for k in (1, 5):
+            x = ((timed[k][1] - timed[k][0]) / unroll) / ((ref[k][1] - ref[k][0]) / ref_unroll)
+            assert R.UPDATE_S[algo] / R.UPDATE_S["hcrl"] == pytest.approx(x, rel=0.05), (algo, k)
+            assert R.TRAIN_ENV_STEPS / (256 * unroll) * timed[k][1] <= R.estimate_s(row, k) < R.estimate_s(hcrl, k)
+
+
 def test_reproduce_takes_a_group_held_on_this_machine_first(tmp_path):
     """A group whose checkpoint WORK holds goes before every other, whatever its row's place in the
     table; a group whose run left no checkpoint (died before its first) keeps its place, and the

@@ -66,8 +66,8 @@
 #   STAGE=td_train  #16's TD baselines: SAC's and TD3's training steps on ant (spring) at the paper
 #                   config under hcrl.py's options there, one seed and five (throughput.py
 #                   --breakdown; HER samples differently, not more): td_train_{sac,sac_s5,td3,td3_s5}.json
-#                   (UB_SECONDS, default 540; UB_ONLY picks). Their 16 rows on the ant tasks are sized
-#                   from HCRL's cost per update, scaled, never timed (reproduce.py's UPDATE_S)
+#                   (UB_SECONDS, default 540; UB_ONLY picks). Ran 2026-12-25 (BENCHMARKS §30): their
+#                   16 rows on the ant tasks are sized from these (reproduce.py's ANT_STEPS_S)
 #   STAGE=env_profile_cheetah  §14f: the cheetah's env step on the GPU with its line search of 8
 #                   (the default) against JaxGCRL's 50 and with command buffers for loops, the
 #                   probe under full-force strokes: env_profile_cheetah_gpu.jsonl (BUDGET, default 300)
@@ -97,16 +97,16 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-25's second session timed five seeds of reacher and
-#                   pusher_easy at once, §14k, and ran ant__hcrl_energy_matmul and ant__hcrl_state_goal):
-#                   STAGE=td_train UB_SECONDS=540 (one call; the TD baselines' 16 rows on the ant tasks
-#                   are 6.6 h by estimates never timed, so their sizes may shrink as HCRL's did);
+#                   Next (the queue; 2026-12-25's third session timed SAC's and TD3's steps, §30, and ran
+#                   ant__hcrl_stop_grad, ant__hcrl_l2 and ant__hcrl_dot):
+#                   the ant rows of Figs. 5 and 4's TD baselines, one call each (ROWS=ant__hcrl_dim32,
+#                   ant__hcrl_dim64, ant__hcrl_dim256; ROWS="ant__sac,ant__td3,ant__sac_her,ant__td3_her":
+#                   five seeds a group, ~390 s by estimate); Fig. 7's rows on ant_ball (~490 s) and on the
+#                   mazes, Fig. 8's on ant_u_maze (3+2 each, or 5 over two calls with --calls 2);
 #                   fig 9's reacher rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
 #                   BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
 #                   one group, estimated 1,333 s with its restarts, against 5 x 1,032 s of one seed
-#                   each), ROWS=reacher__crl with "--calls 2" then "--calls 1" (1,004 s); the ant rows
-#                   of Figs. 7, 8 and 5, one call each
-#                   (ROWS=ant__hcrl_stop_grad, ant__hcrl_l2, ant__hcrl_dot, ant__hcrl_dim32, ...);
+#                   each), ROWS=reacher__crl with "--calls 2" then "--calls 1" (1,004 s);
 #                   fig 9's cheetah rows, ROWS="cheetah__*" with REPRO_ARGS="--calls 2" then "--calls 1"
 #                   (five seeds a group, ~900 s for HCRL, ~600 for CRL: cheetah_s5 ran, §14k);
 #                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and

@@ -410,10 +410,12 @@ HOMES = {"paper": (RESULTS, DOC), "pilot": (REPO / "benchmarks" / "results" / "p
 #   crl:  seeds 1-5 431.7 s. Its training is 0.54x HCRL's per seed (§9: 158k against 85k env
 #         steps/s for 3 seeds), so 0.54 x 72.2 = 39.0 s a seed, and the fixed part 431.7 - 5 x 39.0
 #         = 237 s;
-#   sac, sac_her, td3, td3_her: not measured on a GPU. Taken as HCRL's cost per update (two
-#         critics, their targets and the actor against two contrastive stages and the actor) at
-#         1.24x its updates per env step (999 updates per 50-step unroll of 256 envs, against
-#         HCRL's 62), and TD3 at 0.8x SAC (the actor every second update), HCRL's fixed part.
+#   sac, sac_her, td3, td3_her: not trained end to end on a GPU yet. Their updates cost per env
+#         step what their timed training steps on ant say against HCRL's (ANT_STEPS_S below: 999
+#         updates per 50-step unroll of 256 envs, against HCRL's 62, but each update cheaper), and
+#         they take HCRL's fixed part under the concurrent schedule (which holds HCRL's latency-
+#         bound updates: 112 s of its 10.11M-step training at one seed's pace against SAC's 71,
+#         so it errs long). HER samples other goals, not more of them: its rows cost as their base.
 # PHYSICS_S is each task's env-only time per seed: 10.11M training and 10.24M evaluation env
 # steps (20 evaluations x 256 episodes x 1000 steps, sampled and tanh(mean)) at its env-only
 # ceiling at 1024 envs (BENCHMARKS.md §1c, MJX-era figures; the ant family runs on brax spring,
@@ -446,7 +448,6 @@ CEILING_1024 = {  # env-only env steps/s at 1024 envs, H100 or H200 (BENCHMARKS.
 TRAIN_ENV_STEPS = 10_110_464  # a seed's env steps at the paper config's 10M (whole epochs)
 PHYSICS_S = {t: (TRAIN_ENV_STEPS + 10_240_000) / sps for t, sps in CEILING_1024.items()}
 _HCRL_FIXED, _HCRL_SEED = 298.0, 72.2  # the LHS fit of ant__hcrl's groups above
-_HCRL_UPDATE = _HCRL_SEED - PHYSICS_S["ant"]
 # HCRL under the concurrent schedule (hcrl.py's default since 503a490): ant_region's seeds 4-5
 # took 303 s (summary.json, an H200, 2026-12-24) where the fit above, made under XLA's LHS, says
 # 442 s: 0.686 of it, applied to HCRL's fixed part and to its per-seed part on ant alike (the
@@ -466,11 +467,29 @@ def concurrent_fit(fixed: float, seed: float, measured_s: float, seeds: int) -> 
 
 _FITS = {"hcrl": concurrent_fit(_HCRL_FIXED, _HCRL_SEED, 303.0, 2),
          "crl": concurrent_fit(_CRL_FIXED, _CRL_SEED, 288.6, 5)}
-_SAC_UPDATE = 1.24 * _HCRL_UPDATE
-FIXED_S = {**{a: fixed for a, (fixed, _) in _FITS.items()},
-           **dict.fromkeys(("sac", "sac_her", "td3", "td3_her"), _HCRL_FIXED)}
-UPDATE_S = {**{a: seed - PHYSICS_S["ant"] for a, (_, seed) in _FITS.items()},
-            **dict.fromkeys(("sac", "sac_her"), _SAC_UPDATE), **dict.fromkeys(("td3", "td3_her"), 0.8 * _SAC_UPDATE)}
+# Training steps on ant (brax spring) at the paper config under hcrl.py's GPU options there, one
+# H100 (throughput.py --breakdown): (env steps an env takes in a step, {seeds: (collect, whole
+# step) in seconds}). HCRL's: results/issue21_h100_update_bound_2026-12-24 (loops_concurrent,
+# s5_loops); SAC's and TD3's: results/td_train_h100_2026-12-25.
+ANT_STEPS_S = {"hcrl": (62, {1: (0.0403, 0.2328), 5: (0.0498, 0.4602)}),
+               "sac": (50, {1: (0.0345, 0.1169), 5: (0.0456, 0.2247)}),
+               "td3": (50, {1: (0.0349, 0.1101), 5: (0.0454, 0.2052)})}
+
+
+def update_cost_x(algo: str) -> float:
+    """An algorithm's updates per env step, in seconds, against HCRL's, at five seeds on ant (at
+    one seed the ratios agree to 2%): SAC 0.54, TD3 0.48."""
+    def per_env_step(a):
+        unroll, timed = ANT_STEPS_S[a]
+        collect, step = timed[5]
+        return (step - collect) / unroll
+    return per_env_step(algo) / per_env_step("hcrl")
+
+
+TD_ALGOS = {"sac": "sac", "sac_her": "sac", "td3": "td3", "td3_her": "td3"}
+FIXED_S = {**{a: fixed for a, (fixed, _) in _FITS.items()}, **dict.fromkeys(TD_ALGOS, _FITS["hcrl"][0])}
+UPDATE_S = {a: seed - PHYSICS_S["ant"] for a, (_, seed) in _FITS.items()}
+UPDATE_S.update({a: update_cost_x(base) * UPDATE_S["hcrl"] for a, base in TD_ALGOS.items()})
 
 
 # The tasks whose HCRL training steps were timed at one seed and at five, reacher and the pushers
