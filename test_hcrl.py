@@ -1562,14 +1562,15 @@ def test_reproduce_sizes_the_td_baselines_from_their_timed_steps_on_ant():
     table = R.TABLES["paper"]()
     ref_unroll, ref = R.ANT_STEPS_S["hcrl"]
     assert set(R.TD_ALGOS.values()) == set(R.ANT_STEPS_S) - {"hcrl"}
+    assert all(hcrl.ALGO_DEFAULTS[a]["unroll_length"] == u for a, (u, _) in R.ANT_STEPS_S.items())
     for algo, base in R.TD_ALGOS.items():
         assert base == algo.removesuffix("_her") and R.UPDATE_S[algo] == R.UPDATE_S[base], algo
         unroll, timed = R.ANT_STEPS_S[base]
-        row, hcrl = table.by_id(f"ant__{algo}"), table.by_id("ant__hcrl")
+        row, hcrl_row = table.by_id(f"ant__{algo}"), table.by_id("ant__hcrl")
         for k in (1, 5):
             x = ((timed[k][1] - timed[k][0]) / unroll) / ((ref[k][1] - ref[k][0]) / ref_unroll)
             assert R.UPDATE_S[algo] / R.UPDATE_S["hcrl"] == pytest.approx(x, rel=0.05), (algo, k)
-            assert R.TRAIN_ENV_STEPS / (256 * unroll) * timed[k][1] <= R.estimate_s(row, k) < R.estimate_s(hcrl, k)
+            assert R.TRAIN_ENV_STEPS / (256 * unroll) * timed[k][1] <= R.estimate_s(row, k) < R.estimate_s(hcrl_row, k)
 
 
 def test_reproduce_takes_a_group_held_on_this_machine_first(tmp_path):

@@ -471,7 +471,8 @@ _FITS = {"hcrl": concurrent_fit(_HCRL_FIXED, _HCRL_SEED, 303.0, 2),
 # H100 (throughput.py --breakdown): (env steps an env takes in a step, {seeds: (collect, whole
 # step) in seconds}). HCRL's: results/issue21_h100_update_bound_2026-12-24 (loops_concurrent,
 # s5_loops); SAC's and TD3's: results/td_train_h100_2026-12-25.
-ANT_STEPS_S = {"hcrl": (62, {1: (0.0403, 0.2328), 5: (0.0498, 0.4602)}),
+UNROLL = 62  # Table 1: the env steps an env takes in a training step (hcrl, crl; sac and td3: 50)
+ANT_STEPS_S = {"hcrl": (UNROLL, {1: (0.0403, 0.2328), 5: (0.0498, 0.4602)}),
                "sac": (50, {1: (0.0345, 0.1169), 5: (0.0456, 0.2247)}),
                "td3": (50, {1: (0.0349, 0.1101), 5: (0.0454, 0.2052)})}
 
@@ -504,7 +505,6 @@ UPDATE_S.update({a: update_cost_x(base) * UPDATE_S["hcrl"] for a, base in TD_ALG
 # (at 2K > 5, an extrapolation); other algorithms' updates scaled by their cost against HCRL's
 # (UPDATE_S); plus the algorithm's fixed part (FIXED_S, from ant: it errs long, as it holds ant's
 # latency-bound updates, which the timed steps hold here already).
-UNROLL = 62  # Table 1: the env steps an env takes in a training step
 ENV_STEPS_PER_STEP = 256 * UNROLL
 EVAL_STEPS = 20 * 1000  # the evaluations' env steps one after another: num_evals (selftest checks it) x 1000
 TIMED_STEPS_S = {"reacher": {1: (0.698, 0.853), 5: (0.754, 1.182)},
