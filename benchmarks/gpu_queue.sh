@@ -97,11 +97,10 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-25's third session timed SAC's and TD3's steps, §30, and ran
-#                   ant__hcrl_stop_grad, ant__hcrl_l2 and ant__hcrl_dot):
-#                   the ant rows of Figs. 5 and 4's TD baselines, one call each (ROWS=ant__hcrl_dim32,
-#                   ant__hcrl_dim64, ant__hcrl_dim256; ROWS="ant__sac,ant__td3,ant__sac_her,ant__td3_her":
-#                   five seeds a group, ~390 s by estimate); Fig. 7's rows on ant_ball (~490 s) and on the
+#                   Next (the queue; 2026-12-25's fourth session ran Fig. 5's ant__hcrl_dim32, _dim64
+#                   and _dim256 on one H200, 355-447 s a call):
+#                   Fig. 4's TD baselines on ant, one call each (ROWS=ant__sac, ant__td3, ant__sac_her,
+#                   ant__td3_her: five seeds a group, ~390 s by estimate); Fig. 7's rows on ant_ball (~490 s) and on the
 #                   mazes, Fig. 8's on ant_u_maze (3+2 each, or 5 over two calls with --calls 2);
 #                   fig 9's reacher rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
 #                   BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
