@@ -316,6 +316,20 @@ def _nets_and_batch(argv):
     return args, train, ts, b
 
 
+@pytest.mark.parametrize("algo", ["hcrl", "crl"])
+def test_intermediate_and_repr_dims_size_the_encoders(algo):
+    """--intermediate-dim is the width of psi1(s, a) and psi2(s') and of phi1's input (Fig. 5's
+    lever), --repr-dim that of phi1 and phi2(g); CRL's one pair, psi(s, a) and phi(g), meets in
+    --repr-dim. Read from each network's first and last kernel (in, out) at sizes that differ from
+    every other width (point_mass: s 4, a 2, g 2; hidden 16)."""
+    args, _, ts, _ = nets_and_batch(("--algo", algo, "--intermediate-dim", "5", "--repr-dim", "3"))
+    widths = {name: (p["params"]["Dense_0"]["kernel"].shape[0], p["params"][f"Dense_{args.n_hidden}"]["kernel"].shape[1])
+              for name, p in ts.params["critic"].items()}
+    expected = {"hcrl": {"psi1": (6, 5), "psi2": (4, 5), "phi1": (5, 3), "phi2": (2, 3)},
+                "crl": {"psi1": (6, 3), "phi2": (2, 3)}}[algo]
+    assert widths == expected
+
+
 def np_mlp(p, x):
     """Numpy forward of hcrl.MLP (no LayerNorm): Dense, swish, ..., Dense."""
     p = p["params"] if "params" in p else p
