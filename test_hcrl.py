@@ -1872,12 +1872,11 @@ def test_gpu_options_auto_are_off_exactly_where_they_slowed_that_task(monkeypatc
     node in the graph) and for generalized, the concurrent schedule off for generalized only (a
     pusher's env step 1.3x slower under either option, the pushers' step 6% slower with both),
     both on for spring and positional, and for reacher on generalized (its step 1.53x faster with
-    both); reacher on MJX follows MJX. The
-    env-only ceiling of that task and physics compiles as such a run does; on and off are kept
-    whatever the physics, and compiler options are never asked of an unresolved auto (a GPU's
-    options would then depend on whoever resolved it). The rule reads only the task's name and
-    physics, so the env is built as ant and named as the task (a pusher's or reacher's build is
-    slow on a CPU)."""
+    both); reacher on MJX follows MJX. The env-only ceiling of that task and physics compiles as
+    such a run does; on and off are kept whatever the physics, and compiler options are never asked
+    of an unresolved auto (a GPU's options would then depend on whoever resolved it). The rule reads
+    only the task's name and physics, so the env is built as ant and named as the task (a pusher's
+    or reacher's build is slow on a CPU)."""
     env = envs.make_env("ant", backend=physics)
     env.name = task
     argv = [*TINY, "--env", task, "--backend", physics]
