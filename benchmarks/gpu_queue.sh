@@ -97,10 +97,9 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-25's seventh session ran SAC+HER on ant_ball and the four
-#                   TD rows of ant_u_maze on one H100, 239 s and 309-331 s a call, against 304 and 388-399
-#                   estimated): Fig. 4's TD rows on ant_big_maze (~405-417 s estimated each, one group of
-#                   5; BUDGET=545 under a 470 s timeout); Fig. 7's and Fig. 8's rows on the mazes (3+2 each, or 5 over two calls with
+#                   Next (the queue; 2026-12-25's eighth session ran the four TD rows of ant_big_maze on
+#                   one H200, 306-331 s a call against 405-417 estimated, so Fig. 4's ant rows are all
+#                   done): Fig. 7's and Fig. 8's rows on the mazes (3+2 each, or 5 over two calls with
 #                   --calls 2); fig 9's reacher rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
 #                   BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
 #                   one group, estimated 1,333 s with its restarts, against 5 x 1,032 s of one seed
