@@ -101,7 +101,8 @@
 #                   and l2 rows on one H200, each 5 seeds in one group that ended inside its first call
 #                   under --calls 2, 488-518 s a call against 587 s estimated): ant_big_maze__hcrl_state_goal,
 #                   ant_big_maze__hcrl_stop_grad, ant_u_maze__hcrl_dot (each REPRO_ARGS="--calls 2", BUDGET=545,
-#                   a 600 s timeout; a group cut at BUDGET resumes under "--calls 1"); fig 9's reacher rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
+#                   a 600 s timeout; a group cut at BUDGET resumes under "--calls 1"); fig 9's reacher
+#                   rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
 #                   BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
 #                   one group, estimated 1,333 s with its restarts, against 5 x 1,032 s of one seed
 #                   each), ROWS=reacher__crl with "--calls 2" then "--calls 1" (1,004 s);
