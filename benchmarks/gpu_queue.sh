@@ -97,12 +97,10 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; 2026-12-25's ninth session ran ant_u_maze's state_goal, stop_grad
-#                   and l2 rows on one H200, each 5 seeds in one group that ended inside its first call
-#                   under --calls 2, 488-518 s a call against 587 s estimated): ant_big_maze__hcrl_state_goal,
-#                   ant_big_maze__hcrl_stop_grad, ant_u_maze__hcrl_dot (each REPRO_ARGS="--calls 2", BUDGET=545,
-#                   a 600 s timeout; a group cut at BUDGET resumes under "--calls 1"); fig 9's reacher
-#                   rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
+#                   Next (the queue; figs 5-8 are done: 2026-12-25's tenth session ran ant_big_maze's
+#                   state_goal and stop_grad rows and ant_u_maze's dot row on one H200, each 5 seeds in one
+#                   group that ended inside its first call under --calls 2, 460-499 s a call against
+#                   587-604 s estimated): fig 9's reacher rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
 #                   BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
 #                   one group, estimated 1,333 s with its restarts, against 5 x 1,032 s of one seed
 #                   each), ROWS=reacher__crl with "--calls 2" then "--calls 1" (1,004 s);
