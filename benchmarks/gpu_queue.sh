@@ -100,8 +100,8 @@
 #                   Next (the queue; figs 5-8 are done: 2026-12-25's tenth session ran ant_big_maze's
 #                   state_goal and stop_grad rows and ant_u_maze's dot row on one H200, each 5 seeds in one
 #                   group that ended inside its first call under --calls 2, 460-499 s a call against
-#                   587-604 s estimated): fig 9's reacher rows on one warm machine: ROWS=reacher__hcrl STAGE=reproduce
-#                   BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
+#                   587-604 s estimated): fig 9's reacher rows on one warm machine:
+#                   ROWS=reacher__hcrl STAGE=reproduce BUDGET=545 REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (its 5 seeds in
 #                   one group, estimated 1,333 s with its restarts, against 5 x 1,032 s of one seed
 #                   each), ROWS=reacher__crl with "--calls 2" then "--calls 1" (1,004 s);
 #                   fig 9's cheetah rows, ROWS="cheetah__*" with REPRO_ARGS="--calls 2" then "--calls 1"
