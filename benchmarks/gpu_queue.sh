@@ -103,7 +103,8 @@
 #                   587-604 s estimated): fig 9's reacher rows on one warm machine:
 #                   ROWS=reacher__hcrl STAGE=reproduce BUDGET=545 REPRO_ARGS="--calls 3", then
 #                   "--calls 2", then "--calls 1" (its 5 seeds in one group, estimated 1,333 s with its
-#                   restarts, against 5 x 1,032 s of one seed each), ROWS=reacher__crl with "--calls 2" then "--calls 1" (1,004 s);
+#                   restarts, against 5 x 1,032 s of one seed each), ROWS=reacher__crl with "--calls 2"
+#                   then "--calls 1" (1,004 s);
 #                   fig 9's cheetah rows, ROWS="cheetah__*" with REPRO_ARGS="--calls 2" then "--calls 1"
 #                   (five seeds a group, ~900 s for HCRL, ~600 for CRL: cheetah_s5 ran, §14k);
 #                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and
