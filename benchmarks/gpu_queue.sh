@@ -97,16 +97,14 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; figs 5-8 are done: 2026-12-25's tenth session ran ant_big_maze's
-#                   state_goal and stop_grad rows and ant_u_maze's dot row on one H200, each 5 seeds in one
-#                   group that ended inside its first call under --calls 2, 460-499 s a call against
-#                   587-604 s estimated): fig 9's reacher rows on one warm machine:
-#                   ROWS=reacher__hcrl STAGE=reproduce BUDGET=545 REPRO_ARGS="--calls 3", then
-#                   "--calls 2", then "--calls 1" (its 5 seeds in one group, estimated 1,333 s with its
-#                   restarts, against 5 x 1,032 s of one seed each), ROWS=reacher__crl with "--calls 2"
-#                   then "--calls 1" (1,004 s);
-#                   fig 9's cheetah rows, ROWS="cheetah__*" with REPRO_ARGS="--calls 2" then "--calls 1"
-#                   (five seeds a group, ~900 s for HCRL, ~600 for CRL: cheetah_s5 ran, §14k);
+#                   Next (the queue; figs 5-8 are done, and 2026-12-25's eleventh session ran fig 9's
+#                   reacher__hcrl, 5 seeds in one group over three calls on one H200, 1,116 s against
+#                   1,333 s estimated, and simple_u_maze__hcrl in one call, 362 s against 443 s): fig 9's
+#                   last three rows. ROWS="reacher__crl,cheetah__crl" STAGE=reproduce BUDGET=545 with
+#                   REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (reacher__crl's 5 seeds in
+#                   one group, 1,004 s; cheetah__crl's ~600 s group starts where what is left holds it);
+#                   then ROWS=cheetah__hcrl with "--calls 2" then "--calls 1" (~900 s, five seeds a group:
+#                   cheetah_s5 ran, §14k);
 #                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and
 #                   arm_push_easy_s5 (its 320 s did not fit the first call's end), with a call's spare time.
 #                   A group starts only where its estimate fits BUDGET; a call's own timeout may be

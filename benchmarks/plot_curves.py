@@ -45,7 +45,7 @@ def main():
             ax.fill_between(steps / 1e6, mean - std, mean + std, alpha=0.25)
         ax.set_title(name)
         ax.set_xlabel("env steps (millions)")
-        ax.set_ylim(0, 1)
+        ax.set_ylim(-0.02, 1.02)  # a line at 0 or 1 shows inside the frame
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate (mean ± std over seeds)")
     axes[0].legend(loc="lower right")

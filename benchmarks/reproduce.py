@@ -1300,7 +1300,7 @@ def cmd_plot(a, table: Table) -> int:
                     if c >= len(tasks):
                         ax.axis("off")
                         continue
-                    ax.set_ylim(0, 1)
+                    ax.set_ylim(-0.02, 1.02)  # a line at 0 or 1 (TD baselines, reacher) shows inside the frame
                     ax.set_xlim(0, xmax)
                     ax.grid(alpha=0.3)
                     ax.set_title(f"{tasks[c]}" if r == 0 else f"{tasks[c]}, tanh(mean)", fontsize=10)
