@@ -97,14 +97,13 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; figs 5-8 are done, and 2026-12-25's eleventh session ran fig 9's
-#                   reacher__hcrl, 5 seeds in one group over three calls on one H200, 1,116 s against
-#                   1,333 s estimated, and simple_u_maze__hcrl in one call, 362 s against 443 s): fig 9's
-#                   last three rows. ROWS="reacher__crl,cheetah__crl" STAGE=reproduce BUDGET=545 with
-#                   REPRO_ARGS="--calls 3", then "--calls 2", then "--calls 1" (reacher__crl's 5 seeds in
-#                   one group, 1,004 s; cheetah__crl's ~600 s group starts where what is left holds it);
-#                   then ROWS=cheetah__hcrl with "--calls 2" then "--calls 1" (~900 s, five seeds a group:
-#                   cheetah_s5 ran, §14k);
+#                   Next (the queue; figs 5-8 are done, and 2026-12-25's twelfth session ran fig 9's
+#                   reacher__crl, 5 seeds in one group over two calls on one H100, 906 s of run against
+#                   949 s estimated): fig 9's two cheetah rows. ROWS=cheetah__crl STAGE=reproduce
+#                   BUDGET=545 with REPRO_ARGS="--calls 2", then "--calls 1" (five seeds in one ~600 s
+#                   group); then ROWS=cheetah__hcrl with "--calls 2" then "--calls 1" (~850 s, five seeds
+#                   a group: cheetah_s5 ran, §14k). Together ~1,500 s with restarts: one session's device
+#                   time only if its machine starts fast;
 #                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and
 #                   arm_push_easy_s5 (its 320 s did not fit the first call's end), with a call's spare time.
 #                   A group starts only where its estimate fits BUDGET; a call's own timeout may be

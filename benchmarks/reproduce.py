@@ -1327,7 +1327,7 @@ def cmd_plot(a, table: Table) -> int:
                 for r in range(2):
                     ax = axes[2 * b + r, c]
                     if any_line:
-                        ax.legend(fontsize=7, loc="upper left")
+                        ax.legend(fontsize=7, loc="best")
                     else:
                         ax.text(0.5, 0.5, "not run yet", ha="center", va="center", transform=ax.transAxes, color="0.5")
         if not drawn:
