@@ -103,7 +103,9 @@
 #                   BUDGET=545 with REPRO_ARGS="--calls 2", then "--calls 1" (five seeds in one ~600 s
 #                   group); then ROWS=cheetah__hcrl with "--calls 2" then "--calls 1" (~850 s, five seeds
 #                   a group: cheetah_s5 ran, §14k). Together ~1,500 s with restarts: one session's device
-#                   time only if its machine starts fast;
+#                   time only if its machine starts fast. Where status lends nvidia-h100-x2 (or -h200-x2),
+#                   ROWS="cheetah__hcrl,cheetah__crl" with "--calls 2" then "--calls 1" on it trains both
+#                   rows at once, one per GPU (GPUS defaults to every visible one): ~900 s for the two;
 #                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and
 #                   arm_push_easy_s5 (its 320 s did not fit the first call's end), with a call's spare time.
 #                   A group starts only where its estimate fits BUDGET; a call's own timeout may be
