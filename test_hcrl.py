@@ -1618,6 +1618,26 @@ def test_reproduce_sizes_the_td_baselines_from_their_timed_steps_on_ant():
         assert ran <= R.estimate_s(row, 5) < 1.25 * ran, (algo, ran)
 
 
+def test_reproduce_sizes_crl_on_timed_tasks_from_its_groups_that_ran():
+    """On a task whose HCRL step was timed, CRL's training step is that step times what CRL's five-
+    seed group there spent a step (train_s over the 637 steps of 10.11M env steps) against it; a task
+    without such a group takes the larger ratio. The estimates with their restarts then err long
+    against the groups' wall time, by less than a quarter."""
+    R = benchmark("reproduce")
+    table = R.TABLES["paper"]()
+    steps = R.TRAIN_ENV_STEPS / R.ENV_STEPS_PER_STEP
+    for task, x in R.CRL_STEP_X.items():
+        ran = json.loads((R.RESULTS / f"{task}__crl" / "seeds_1-5" / "summary.json").read_text())
+        assert ran["config"]["num_seeds"] == 5 and ran["env_steps"] == R.TRAIN_ENV_STEPS, task
+        assert x == pytest.approx(ran["train_s"] / steps / R.TIMED_STEPS_S[task][5][1], rel=0.01), task
+        assert ran["wall_s"] <= R.group_cost_s(table.by_id(f"{task}__crl"), 5) < 1.25 * ran["wall_s"], task
+    for task in set(R.TIMED_STEPS_S) - set(R.CRL_STEP_X):
+        row = table.by_id(f"{task}__crl")
+        step = R.timed_step_s(task, 5)[1] * max(R.CRL_STEP_X.values())
+        evaluations = R.EVAL_STEPS / R.UNROLL * R.timed_step_s(task, 10)[0]
+        assert R.estimate_s(row, 5) == pytest.approx(R.FIXED_S["crl"] + steps * step + evaluations), task
+
+
 def test_reproduce_takes_a_group_held_on_this_machine_first(tmp_path):
     """A group whose checkpoint WORK holds goes before every other, whatever its row's place in the
     table; a group whose run left no checkpoint (died before its first) keeps its place, and the

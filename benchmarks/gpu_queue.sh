@@ -97,15 +97,13 @@
 #                   2+2+1 at 1391 s); the last, at --calls 1, starts only what ends within it
 #                   (or two, --calls 2 then --calls 1, and the session's last ~550 s for a stage that
 #                   can close an issue: STAGE=update_bound UB_SECONDS=<what is left less 40>).
-#                   Next (the queue; figs 5-8 are done, and 2026-12-25's twelfth session ran fig 9's
-#                   reacher__crl, 5 seeds in one group over two calls on one H100, 906 s of run against
-#                   949 s estimated): fig 9's two cheetah rows. ROWS=cheetah__crl STAGE=reproduce
-#                   BUDGET=545 with REPRO_ARGS="--calls 2", then "--calls 1" (five seeds in one ~600 s
-#                   group); then ROWS=cheetah__hcrl with "--calls 2" then "--calls 1" (~850 s, five seeds
-#                   a group: cheetah_s5 ran, §14k). Together ~1,500 s with restarts: one session's device
-#                   time only if its machine starts fast. Where status lends nvidia-h100-x2 (or -h200-x2),
-#                   ROWS="cheetah__hcrl,cheetah__crl" with "--calls 2" then "--calls 1" on it trains both
-#                   rows at once, one per GPU (GPUS defaults to every visible one): ~900 s for the two;
+#                   Next (the queue; figs 5-8 are done, and 2026-12-25's thirteenth session ran fig 9's
+#                   cheetah__crl, 5 seeds in one group over two calls on one H200, 823 s of run against
+#                   825 s by the estimate since corrected for CRL's step): fig 9's last row.
+#                   ROWS=cheetah__hcrl STAGE=reproduce BUDGET=545 with REPRO_ARGS="--calls 2", then
+#                   "--calls 1" (five seeds in one group, 906 s with its restart by HCRL's own timed step,
+#                   cheetah_s5, §14k). Start it only where ~1,000 s of device time is left once the
+#                   machine came: its checkpoint does not cross machines. Then
 #                   cheetah's one-seed step, UB_ONLY="cheetah" STAGE=manip_train UB_SECONDS=300, and
 #                   arm_push_easy_s5 (its 320 s did not fit the first call's end), with a call's spare time.
 #                   A group starts only where its estimate fits BUDGET; a call's own timeout may be

@@ -520,6 +520,13 @@ TIMED_STEPS_S["pusher_hard"] = TIMED_STEPS_S["pusher_easy"]
 # cheetah (MJX, line search 8, the concurrent schedule), five seeds on an H200 (§14k); one seed not
 # timed yet, so fewer seeds are taken at five seeds' step (errs long: more seeds are never faster)
 TIMED_STEPS_S["cheetah"] = {5: (0.354, 0.837)}
+# CRL's training step on a timed task against HCRL's timed step of as many seeds on the same card:
+# what CRL's five-seed groups spent a step (summary.json's train_s over 637 steps), reacher 0.886 s
+# against 1.182 (both H100) and cheetah 0.781 against 0.837 (both H200). The ant fits' update ratio
+# (UPDATE_S: CRL's updates 0.16 of HCRL's) read on the timed step put cheetah's CRL group at 548 s,
+# 275 of them training, and it took 823, 498 training: the fits' per-seed parts hold ant's physics
+# and latency, not the update cost. The pushers, where no CRL group ran: the larger ratio (errs long).
+CRL_STEP_X = {"reacher": 0.886 / 1.182, "cheetah": 0.781 / 0.837}
 
 
 def timed_step_s(task: str, seeds: int) -> Tuple[float, float]:
@@ -539,9 +546,12 @@ def estimate_s(row: Row, seeds: int) -> Optional[float]:
         return None
     if timed:
         collect, step = timed_step_s(row.task, seeds)
-        updates = (step - collect) * UPDATE_S[row.algo] / UPDATE_S["hcrl"]
+        if row.algo == "crl":
+            step *= CRL_STEP_X.get(row.task, max(CRL_STEP_X.values()))
+        else:
+            step = collect + (step - collect) * UPDATE_S[row.algo] / UPDATE_S["hcrl"]
         evaluations = EVAL_STEPS / UNROLL * timed_step_s(row.task, 2 * seeds)[0]
-        scaled = TRAIN_ENV_STEPS / ENV_STEPS_PER_STEP * (collect + updates) + evaluations
+        scaled = TRAIN_ENV_STEPS / ENV_STEPS_PER_STEP * step + evaluations
     else:
         scaled = seeds * (UPDATE_S[row.algo] + PHYSICS_S[row.task])
     stages = max(1, len(row.keep_models_at))  # each stage of a kept-model row compiles again
