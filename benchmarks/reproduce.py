@@ -508,8 +508,8 @@ UPDATE_S.update({a: update_cost_x(base) * UPDATE_S["hcrl"] for a, base in TD_ALG
 # seed; 20 evaluations of 1000 env steps, each step of 2 x 256 envs a seed (the sampled and
 # tanh(mean) copies step side by side in one scan: make_evaluate) at the collect's pace per env
 # step for 2K seeds' envs (the same actor and physics); both linear in K through the two timings
-# (at 2K > 5, an extrapolation); other algorithms' updates scaled by their cost against HCRL's
-# (UPDATE_S); plus the algorithm's fixed part (FIXED_S, from ant: HCRL's and CRL's err long, as they
+# (at 2K > 5, an extrapolation); SAC's and TD3's updates scaled by their cost against HCRL's
+# (UPDATE_S), CRL's whole step by what its groups measured against HCRL's (CRL_STEP_X); plus the algorithm's fixed part (FIXED_S, from ant: HCRL's and CRL's err long, as they
 # hold ant's latency-bound updates, which the timed steps hold here already; SAC's and TD3's do not).
 ENV_STEPS_PER_STEP = 256 * UNROLL
 EVAL_STEPS = 20 * 1000  # the evaluations' env steps one after another: num_evals (selftest checks it) x 1000
